@@ -200,16 +200,18 @@ class Recording:
         for name in SERIES:
             values = getattr(self, name)
             bad = np.flatnonzero(~np.isfinite(values))
-            _require(bad.size == 0, lambda: f"{_describe_nonfinite(values[bad[0]])} at sample {bad[0]}", name)
-        steps = np.diff(self.time_s)
-        bad = np.flatnonzero(~(steps > 0))
-        _require(bad.size == 0, lambda: (f"time does not increase at sample {bad[0] + 1}: "
-                                         f"{self.time_s[bad[0] + 1]!r} s after {self.time_s[bad[0]]!r} s"),
-                 "time_s")
+            if bad.size:
+                raise RigError(f"{_describe_nonfinite(values[bad[0]])} at sample {bad[0]}", field=name)
+        back = np.flatnonzero(~(np.diff(self.time_s) > 0))
+        if back.size:
+            i = back[0] + 1
+            raise RigError(f"time does not increase at sample {i}: {float(self.time_s[i])!r} s after "
+                           f"{float(self.time_s[i - 1])!r} s", field="time_s")
         given = [name for name in COUNTS if getattr(self, name) is not None]
         if given:
             missing = [name for name in COUNTS if name not in given]
-            _require(not missing, lambda: f"{given[0]} given without {missing[0]}", given[0])
+            if missing:
+                raise RigError(f"{given[0]} given without {missing[0]}", field=given[0])
             _require(self.meta.encoder is not None, "encoder counts need meta.encoder (counts per revolution)",
                      "encoder")
             for name in COUNTS:
@@ -241,10 +243,10 @@ def _describe_nonfinite(value: float) -> str:
     return "NaN" if math.isnan(value) else f"infinite value ({value})"
 
 
-def _require(ok: bool, reason, field: str | None = None) -> None:
-    """Raise RigError(reason, field=field) unless ok; reason may be a callable, built only on failure."""
+def _require(ok: bool, reason: str, field: str | None = None) -> None:
+    """Raise RigError(reason, field=field) unless ok."""
     if not ok:
-        raise RigError(reason() if callable(reason) else reason, field=field)
+        raise RigError(reason, field=field)
 
 
 def _is_real(value) -> bool:
@@ -519,9 +521,9 @@ class RecordingWriter:
         if len(chunk) == 0:
             return
         if not chunk.time_s[0] > self._last_time:
-            raise RigError(f"time does not increase between chunks: {chunk.time_s[0]!r} s after "
+            raise RigError(f"time does not increase between chunks: {float(chunk.time_s[0])!r} s after "
                            f"{self._last_time!r} s", path=self.partial_path, field="time_s")
-        self._last_time = chunk.time_s[-1]
+        self._last_time = float(chunk.time_s[-1])
         self._pending.append({name: getattr(chunk, name) for name in self._names})
 
     def flush(self, stats: AcquisitionStats | None = None) -> None:
