@@ -417,7 +417,10 @@ def _publish(tmp: Path, path: Path, force: bool) -> None:
 
 def _temp_beside(path: Path) -> Path:
     """A fresh temporary file in path's directory, so that renaming it over path is atomic."""
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise RigError(f"cannot write in this directory: {exc.strerror}", path=path) from None
     os.close(fd)
     return Path(name)
 
@@ -493,7 +496,10 @@ class RecordingWriter:
         self._last_time = -math.inf
         self._closed = False
 
-        self._file = h5py.File(self.partial_path, "w", libver=_LIBVER)
+        try:
+            self._file = h5py.File(self.partial_path, "w", libver=_LIBVER)
+        except OSError as exc:
+            raise RigError(f"cannot create: {exc}", path=self.partial_path) from None
         _write_attrs(self._file, self.meta)
         for name in self._names:
             self._file.create_dataset(name, shape=(0,), maxshape=(None,), chunks=(_CHUNK_SAMPLES,),

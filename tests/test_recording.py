@@ -406,6 +406,26 @@ def test_writer_keeps_its_data_if_the_target_appears_meanwhile(tmp_path):
     assert kept.meta.status == "complete" and list(kept.theta_rad) == [1.0, 2.0]
 
 
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_writers_refuse_an_unwritable_directory(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    with pytest.raises(RigError, match="cannot"):
+        write_recording(locked / "run.h5", random_recording(n=10))
+    with pytest.raises(RigError, match="cannot"):
+        RecordingWriter(locked / "run.h5", full_meta())
+    assert files_in(locked) == []
+
+
+def test_writers_refuse_a_missing_directory(tmp_path):
+    for write in (lambda p: write_recording(p, random_recording(n=10)),
+                  lambda p: export_csv(random_recording(n=10), p),
+                  lambda p: RecordingWriter(p, full_meta())):
+        with pytest.raises(RigError, match="directory does not exist") as info:
+            write(tmp_path / "nowhere" / "run.h5")
+        assert "nowhere" in str(info.value)
+
+
 # ----------------------------------------------------------------------------- incremental writing
 
 
