@@ -385,10 +385,7 @@ def read_recording(path) -> Recording:
             _require(n >= 0, f"must not be negative, is {n}", "n_samples")
             truncate = meta.status == "interrupted"
             series = {name: _read_series(f, name, n, "f", truncate) for name in SERIES}
-            present = [name for name in COUNTS if name in f]
-            counts = {name: _read_series(f, name, n, "iu", truncate) for name in present}
-            if present and len(present) < 2:
-                counts[(set(COUNTS) - set(present)).pop()] = None  # let Recording name the missing one
+            counts = {name: _read_series(f, name, n, "iu", truncate) for name in COUNTS if name in f}
             return Recording(meta=meta, **series, **counts)
     except RigError as exc:
         raise _with_path(exc, path) from None
