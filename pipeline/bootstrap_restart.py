@@ -159,15 +159,17 @@ class RestartSettings:
     def __post_init__(self):
         for name in ("n_rounds", "maxiter_full", "maxiter_boot", "seed"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, np.integer)) and value >= 0):
+            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0):
                 raise RigError(f"must be a non-negative integer, got {value!r}", field=name)
+            object.__setattr__(self, name, int(value))  # plain int, for the JSON checkpoint
         for name in ("simplex_step", "xatol", "fatol"):
             value = getattr(self, name)
-            if not (value > 0.0 and math.isfinite(value)):
+            if not (isinstance(value, (int, float, np.number)) and value > 0.0 and math.isfinite(value)):
                 raise RigError(f"must be a positive number, got {value!r}", field=name)
+            object.__setattr__(self, name, float(value))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Round:
     """One bootstrap round k >= 1 (steps 1-3)."""
 
@@ -194,7 +196,7 @@ class Progress:
     eta_s: float          # estimated time left, s (mean round time times rounds left)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RestartResult:
     """The outcome: the best point and the whole history."""
 
@@ -309,6 +311,8 @@ def bootstrap_restart(f: Objective, x0, n_runs: int, settings: RestartSettings =
         raise ValueError(f"x0 {x0} is outside the bounds")
 
     path = None if checkpoint is None else Path(checkpoint)
+    if path is not None and not path.parent.is_dir():
+        raise RigError("the checkpoint's directory does not exist", path=path)
     identity = dict(n_runs=int(n_runs), x0=x0.tolist(), lower=lower.tolist(), upper=upper.tolist(),
                     settings={k: v for k, v in asdict(settings).items() if k != "n_rounds"})
     state = None

@@ -27,7 +27,7 @@ from numba import njit
 from pipeline.signals import AngleSeries
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ObjectiveValue:
     """F_O with its per-run parts."""
 

@@ -79,10 +79,13 @@ def uniform_grid(t_s, theta_rad, phi_rad, *, rate_hz: float | None = None, sourc
     theta = _as_1d("theta", theta_rad, n, source)
     phi = _as_1d("phi", phi_rad, n, source)
     dt_mean = (t[-1] - t[0]) / (n - 1)
+    if not dt_mean > 0.0:  # also NaN
+        raise RigError(f"time stamps must be finite and increasing ({t[0]} s ... {t[-1]} s)",
+                       path=source, field="t")
     dt = dt_mean if rate_hz is None else 1.0 / float(rate_hz)
     if not (dt > 0.0 and np.isfinite(dt)):
         raise RigError(f"must be a positive rate, got {rate_hz}", path=source, field="rate_hz")
-    if (np.isfinite(dt_mean) and abs(dt - dt_mean) <= _UNIFORM_RTOL * dt_mean
+    if (abs(dt - dt_mean) <= _UNIFORM_RTOL * dt_mean
             and _count_off_band(t, dt_mean * (1 - _UNIFORM_RTOL), dt_mean * (1 + _UNIFORM_RTOL)) == 0):
         return float(t[0]), float(dt_mean), theta, phi
     # not uniform: check properly, then interpolate
@@ -163,7 +166,7 @@ def filter_speed(theta_rad, dt_s: float, T_f_s: float = DEFAULT_T_F_S,
 # angle-domain resampling
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AngleSeries:
     """phi and omega_f as functions of the crank angle, on a uniform grid.
 

@@ -313,3 +313,17 @@ def test_settings_are_checked():
     assert err.value.field == "n_rounds"
     with pytest.raises(RigError):
         RestartSettings(simplex_step=0.0)
+
+
+def test_a_checkpoint_in_a_missing_directory_is_refused_before_any_work(tmp_path):
+    def f(x, m):
+        pytest.fail("evaluated before the checkpoint path was checked")
+    with pytest.raises(RigError, match="directory does not exist"):
+        bootstrap_restart(f, X0_DIP, 3, RestartSettings(n_rounds=1), checkpoint=tmp_path / "no" / "fit.json")
+
+
+def test_numpy_integer_settings_still_write_a_checkpoint(tmp_path):
+    s = RestartSettings(n_rounds=np.int64(1), seed=np.int64(3))
+    assert type(s.seed) is int
+    bootstrap_restart(dip_objective, X0_DIP, 3, s, checkpoint=tmp_path / "fit.json")
+    assert json.loads((tmp_path / "fit.json").read_text())["settings"]["seed"] == 3

@@ -267,3 +267,9 @@ def test_first_seconds_is_the_series_of_the_run_stopped_there():
         np.testing.assert_array_equal(getattr(cut, name), getattr(short, name))
     with pytest.raises(RigError, match="first 0.0001 s"):
         full.first_seconds(1e-4, source="run3.h5")
+
+
+def test_time_running_backwards_is_refused():
+    with pytest.raises(RigError, match="increasing") as err:
+        angle_series(np.r_[0.3, 0.2, 0.1], np.r_[0.0, 1.0, 2.0], np.zeros(3), source="run1.h5")
+    assert err.value.field == "t"
