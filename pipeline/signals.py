@@ -28,9 +28,10 @@ DEFAULT_STEP_RAD = 0.01
 """Default angle-grid spacing, rad.
 
 At the paper's 3.124 kHz and a crank speed of about 10 rad/s the samples are
-3.2e-3 rad apart, so 0.01 rad keeps about one grid point per three samples; the
-pendulum (about 7.6 rad/s) moves through about 800 grid points per swing, so the
-trapezoid rule on the grid is far below the encoder resolution (see the docs).
+3.2e-3 rad apart, so 0.01 rad keeps about one grid point per three samples (a
+finer grid only interpolates); one pendulum swing (about 7.6 rad/s) spans about
+800 grid points, so the trapezoid rule's error on the grid is below 1e-3 of F_O
+even for the harmonics of a slow run (docs/signals.md).
 """
 
 _UNIFORM_RTOL = 1e-6  # relative spread of dt below which a time axis counts as uniform

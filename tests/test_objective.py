@@ -97,3 +97,19 @@ def test_first_stage_on_real_series_is_the_prefix_integral():
     naive = np.trapezoid((sim.phi_rad - cut.phi_rad) ** 2 + (sim.omega_f_rad_s - cut.omega_f_rad_s) ** 2,
                          dx=cut.step_rad) / cut.length_rad
     assert res.value == pytest.approx(naive, rel=1e-12) and res.value > 0
+
+
+def test_a_simulation_that_stalls_early_scores_worse_not_better():
+    """On the recording's grid a stalled crank is scored over the whole recorded range."""
+    rate = 3124.0
+    t = np.arange(0.0, 6.0, 1.0 / rate)
+    theta = -np.pi / 2 - 9.0 * (t - 0.3 * (1 - np.exp(-t / 0.3)))
+    phi = 0.4 * np.sin(7.6 * t) * (1 - np.exp(-t))
+    exp = angle_series(t, theta, phi)
+    values = []
+    for t_stall in (5.0, 3.0, 1.0, 0.2):
+        th = np.where(t < t_stall, theta, np.interp(t_stall, t, theta))  # the crank stops at t_stall
+        sim = angle_series(t, th, phi, theta0_rad=exp.theta0_rad, direction=exp.direction, n_points=len(exp))
+        assert sim.n_reached < len(exp)
+        values.append(objective([sim], [exp]).value)
+    assert values == sorted(values) and values[0] > 0.1  # the earlier the stall, the worse
