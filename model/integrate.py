@@ -441,7 +441,7 @@ def initial_state(params: Params, y0=None) -> np.ndarray:
 
 def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float = PAPER_RATE_HZ,
              rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, sections: bool = True,
-             max_steps: int = 50_000_000) -> SimResult:
+             max_steps: int = 50_000_000, progress=None) -> SimResult:
     """Simulate the rig: Eq. 7 with the switched-on effects, driven by u(t).
 
     params  -- the parameter set (``model.params.paper_params()`` for the paper's)
@@ -452,6 +452,8 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
                only the sections and the final state (fast, for transients)
     rtol, atol -- tolerances (angles are judged absolutely, see the module docstring)
     sections -- record the Poincare points where theta crosses a multiple of 2 pi
+    progress -- optional callable taking the fraction done (0-1); the run is then made in
+                50 pieces that continue each other (same grid, step size carried over)
     """
     profile = as_profile(u)
     p, n = pack(params)
@@ -469,9 +471,31 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     else:
         n_out, dt_out = 0, 1.0
     kt, ku = profile.arrays()
-    out, ev, y_fin, t_fin, nfev, nsteps, nrej, status, _ = _solve(
-        p, kt, ku, profile.before_V, y, t0, t1, float(rtol), float(atol), 0.0, n_out, dt_out,
-        bool(sections), 64, int(max_steps))
+    pieces = 1 if progress is None else 50
+    # piece boundaries on the output grid, so that the pieces' samples join
+    if n_out:
+        idx = np.unique(np.linspace(0, n_out - 1, pieces + 1).round().astype(int))
+        bounds = [(t0 + i * dt_out, t0 + j * dt_out, j - i + 1) for i, j in zip(idx[:-1], idx[1:])]
+        bounds[-1] = (bounds[-1][0], t1, bounds[-1][2])
+    else:
+        edges = np.linspace(t0, t1, pieces + 1)
+        bounds = [(a, b, 0) for a, b in zip(edges[:-1], edges[1:])]
+    outs, evs = [], []
+    nfev = nsteps = nrej = 0
+    status, h, y_fin, t_fin = STATUS_OK, 0.0, y, t0
+    for k, (a, b, m) in enumerate(bounds):
+        out, ev, y_fin, t_fin, nf, ns, nr, status, h = _solve(
+            p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
+            bool(sections), 64, int(max_steps) - nsteps)
+        outs.append(out if k == 0 else out[:, 1:])
+        evs.append(ev)
+        nfev, nsteps, nrej = nfev + nf, nsteps + ns, nrej + nr
+        if progress is not None:
+            progress((b - t0) / (t1 - t0))
+        if status != STATUS_OK:
+            break
+    out = outs[0] if len(outs) == 1 else np.concatenate(outs, axis=1)
+    ev = evs[0] if len(evs) == 1 else np.concatenate(evs, axis=0)
     t = t0 + np.arange(out.shape[1]) * dt_out
     dphi = p[DELTA_PHI]
     sec = Sections(t=ev[:, 0].copy(), k=ev[:, 1].astype(np.int64), theta=ev[:, 2].copy(),

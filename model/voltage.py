@@ -171,3 +171,18 @@ def segment(t, knot_t, knot_u, before):
         lo += 1
     slope = (knot_u[lo + 1] - knot_u[lo]) / (knot_t[lo + 1] - knot_t[lo])
     return knot_u[lo] + slope * (t - knot_t[lo]), slope
+
+
+def load_profile(path) -> VoltageProfile:
+    """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see configs/)."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise RigError("no such profile file", path=path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"not valid TOML ({exc})", path=path) from None
+    return VoltageProfile.from_mapping(data.get("profile", data), path=path)

@@ -61,5 +61,59 @@ def export_cmd(
     typer.echo(f"wrote {csv_path}: {len(rec)} samples")
 
 
+def load_params_option(path: Path | None):
+    """The parameter set of --params, or the paper's."""
+    from model.params import load_params, paper_params
+
+    return paper_params() if path is None else load_params(path)
+
+
+PARAMS_HELP = "Parameter set (TOML, see configs/params/paper.toml); default: the paper's."
+
+
+@app.command("simulate")
+@user_errors
+def simulate_cmd(
+    out: Path = typer.Option(..., "--out", help="HDF5 recording to write."),
+    u0: float = typer.Option(-9.0, "--u0", help="Step voltage u0 in V (ignored with --profile)."),
+    profile: Path = typer.Option(None, "--profile", help="Voltage profile TOML (step, ramp, steps, table)."),
+    duration: float = typer.Option(60.0, "--duration", help="Simulated time in s."),
+    params: Path = typer.Option(None, "--params", help=PARAMS_HELP),
+    theta0: float = typer.Option(-1.5707963267948966, "--theta0", help="Initial crank angle in rad (paper: -pi/2)."),
+    phi0: float = typer.Option(0.0, "--phi0", help="Initial pendulum angle in rad (0 = hanging down)."),
+    theta_dot0: float = typer.Option(0.0, "--theta-dot0", help="Initial crank speed in rad/s."),
+    phi_dot0: float = typer.Option(0.0, "--phi-dot0", help="Initial pendulum speed in rad/s."),
+    rate: float = typer.Option(3124.0, "--rate", help="Sampling rate in Hz (the rig's: 3124)."),
+    counts: int = typer.Option(0, "--counts", help="Quantise both angles to this many encoder counts/rev (0: exact)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+):
+    """Simulate the model and write the run as a recording."""
+    from model.voltage import load_profile
+    from pipeline.recording import EncoderResolution, write_recording
+    from pipeline.simulation import simulate_recording
+
+    if out.exists() and not force:
+        raise RigError("exists; pass --force to overwrite", path=out)
+    p = load_params_option(params)
+    u = load_profile(profile) if profile is not None else u0
+    encoder = EncoderResolution(counts, counts) if counts else None
+    y0 = (theta0, phi0, theta_dot0, phi_dot0)
+    if duration > 600:  # a second or more of computing: show where it is
+        with typer.progressbar(length=1000, label="simulating") as bar:
+            done = [0]
+
+            def step(fraction):
+                bar.update(int(fraction * 1000) - done[0])
+                done[0] = int(fraction * 1000)
+
+            rec = simulate_recording(p, u, duration, y0=y0, rate_hz=rate, encoder=encoder, progress=step)
+    else:
+        rec = simulate_recording(p, u, duration, y0=y0, rate_hz=rate, encoder=encoder)
+    write_recording(out, rec, force=force)
+    speed = (rec.theta_rad[-1] - rec.theta_rad[len(rec) // 2]) / (rec.time_s[-1] - rec.time_s[len(rec) // 2])
+    typer.echo(f"wrote {out}: {duration:g} s at {rate:g} Hz ({len(rec)} samples); "
+               f"mean crank speed over the second half {speed:.3f} rad/s")
+
+
 if __name__ == "__main__":
     app()

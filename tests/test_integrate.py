@@ -169,3 +169,15 @@ def test_counts_and_result_fields():
     assert r.extra.shape == (0, len(r.t))
     assert r.y0.tolist() == list(PAPER_Y0)
     np.testing.assert_allclose(np.diff(r.t), 1 / 3124.0)
+
+
+def test_a_run_in_pieces_with_progress_joins_seamlessly():
+    seen = []
+    whole = simulate(P, u=-10.8, t_span=(0.0, 20.0))
+    pieces = simulate(P, u=-10.8, t_span=(0.0, 20.0), progress=seen.append)
+    assert seen[-1] == 1.0 and len(seen) == 50 and seen == sorted(seen)
+    np.testing.assert_array_equal(pieces.t, whole.t)
+    # both are within the integrator's accuracy (1e-6 rad) of the truth
+    assert np.max(np.abs(pieces.theta - whole.theta)) < 1e-6
+    assert np.max(np.abs(pieces.phi - whole.phi)) < 1e-6
+    np.testing.assert_array_equal(pieces.sections.k, whole.sections.k)

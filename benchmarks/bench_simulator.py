@@ -1,0 +1,81 @@
+"""Speed of the compiled simulator against scipy's solve_ivp(DOP853) with a plain Python RHS.
+
+60 s of motion at u0 = -9 V (chaotic), the default tolerance, output at the
+rig's 3.124 kHz, both in this one run. Prints the ratio, both evaluation
+counts and the time per evaluation; compile time and the cached start of a
+new process are measured apart, in subprocesses.
+
+    python benchmarks/bench_simulator.py
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.python_model import make_rhs  # noqa: E402
+from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, PAPER_Y0, simulate  # noqa: E402
+from model.params import paper_params  # noqa: E402
+
+U0 = -9.0
+T = 60.0
+FIRST_CALL = ("import time; t = time.perf_counter(); from model.params import paper_params; "
+              "from model.integrate import simulate; simulate(paper_params(), -9.0, t_span=(0, 1)); "
+              "print(time.perf_counter() - t)")
+
+
+def start_time(cache_dir: str) -> float:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", FIRST_CALL], env=env, capture_output=True, text=True,
+                         check=True, cwd=ROOT)
+    return float(out.stdout.strip())
+
+
+def best_of(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - t)
+    return min(times), result
+
+
+def main():
+    with tempfile.TemporaryDirectory() as cache:
+        cold = start_time(cache)
+        warm = start_time(cache)
+    print(f"start of a new process, import + first simulation: {cold:.2f} s compiling, {warm:.2f} s from "
+          f"numba's cache")
+
+    p = paper_params()
+    simulate(p, U0, t_span=(0, 1))
+    t_ours, r = best_of(lambda: simulate(p, U0, t_span=(0, T)), 20)
+    t_quiet, rq = best_of(lambda: simulate(p, U0, t_span=(0, T), rate_hz=0), 20)
+
+    from scipy.integrate import solve_ivp
+
+    f = make_rhs(p, U0)
+    t_eval = np.arange(0, T, 1 / PAPER_RATE_HZ)
+    t_scipy, s = best_of(lambda: solve_ivp(f, (0, T), PAPER_Y0, method="DOP853", rtol=DEFAULT_RTOL,
+                                           atol=DEFAULT_ATOL, t_eval=t_eval), 2)
+    print(f"60 s at u0 = {U0} V, rtol = atol = {DEFAULT_RTOL:g}, output at {PAPER_RATE_HZ:g} Hz "
+          f"({len(r.t)} samples)")
+    print(f"  compiled DOP853: {t_ours * 1e3:8.2f} ms  {r.nfev:7d} evaluations  "
+          f"{t_ours / r.nfev * 1e9:6.0f} ns per evaluation (all included)")
+    print(f"  same, no output: {t_quiet * 1e3:8.2f} ms  {rq.nfev:7d} evaluations  "
+          f"{t_quiet / rq.nfev * 1e9:6.0f} ns per evaluation")
+    print(f"  scipy DOP853   : {t_scipy * 1e3:8.2f} ms  {s.nfev:7d} evaluations  "
+          f"{t_scipy / s.nfev * 1e6:6.1f} us per evaluation (plain Python right-hand side)")
+    print(f"  speed ratio: {t_scipy / t_ours:.0f}x  ({T / t_ours:.0f} simulated s per wall s)")
+
+
+if __name__ == "__main__":
+    main()
