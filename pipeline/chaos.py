@@ -69,15 +69,27 @@ class ZeroOneResult:
         return not self.degenerate
 
 
-def wrap_angle(angle_rad):
-    """Angle on the circle, in (-pi, pi] rad.
+def wrap_angle(angle_rad, center_rad: float = 0.0):
+    """Angle on the circle, in (center - pi, center + pi] rad.
 
     Use it for phi before the test: when the pendulum turns over, an
     unwrapped phi drifts by multiples of 2 pi and the drift alone makes
     ``M_c`` grow, which reads as chaos.
     """
     a = np.asarray(angle_rad, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+    return center_rad + np.pi - np.mod(center_rad + np.pi - a, 2 * np.pi)
+
+
+def phi_on_circle(phi_rad):
+    """phi wrapped onto the circle with the cut opposite its circular mean, in rad.
+
+    Wrapping at +-pi would cut an orbit that sits near the top (or a wide
+    orbit that reaches past +-pi) into two pieces whose jumps look like
+    diffusion to the 0-1 test; cutting where the orbit is not avoids that.
+    For an orbit that covers the whole circle any cut is as good.
+    """
+    phi = np.asarray(phi_rad, dtype=float)
+    return wrap_angle(phi, float(np.angle(np.exp(1j * phi).mean())))
 
 
 def subsample(t_s, x, step_s: float):

@@ -1,0 +1,433 @@
+"""Poincare points, power spectra and the steady-state classifier (array-based).
+
+The Poincare section of this rig is the crank angle: one point each time
+theta crosses a multiple of 2 pi, in either direction.  A steady state is
+classified from its section points as
+
+* periodic with period n (n crank revolutions; n found from the points),
+* quasi-periodic (no period up to ``n_max`` and the 0-1 test gives K ~ 0),
+* chaotic (no period and K ~ 1).
+
+Thresholds come from the data: the noise level of the section points is
+estimated from the scatter inside the candidate clusters, and every decision
+is a statistical test at false-alarm level ``alpha`` against that noise.
+See docs/chaos.md.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal, stats
+from scipy.spatial import cKDTree
+
+from model.errors import RigError
+from pipeline.chaos import phi_on_circle, wrap_angle, zero_one_test
+
+TWO_PI = 2 * np.pi
+
+
+@dataclass(frozen=True)
+class Sections:
+    """Poincare points: the state where theta crosses ``2 pi k``.
+
+    Same fields as the simulator's section events.  t in s, angles in rad
+    (theta and phi as in the input, not wrapped), rates in rad/s.
+    """
+
+    t: np.ndarray
+    theta: np.ndarray
+    phi: np.ndarray
+    theta_dot: np.ndarray
+    phi_dot: np.ndarray
+    k: np.ndarray          # the multiple of 2 pi crossed (int)
+
+    def __len__(self) -> int:
+        return int(np.size(self.t))
+
+
+def _hermite(y0, y1, d0, d1, h, s):
+    """Cubic Hermite interpolant on [0, 1] (slopes d in units per second, step h s)."""
+    s2, s3 = s * s, s * s * s
+    return ((2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * d0
+            + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * d1)
+
+
+def _hermite_slope(y0, y1, d0, d1, h, s):
+    """d/ds of :func:`_hermite`."""
+    s2 = s * s
+    return ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * h * d0
+            + (-6 * s2 + 6 * s) * y1 + (3 * s2 - 2 * s) * h * d1)
+
+
+def poincare_points(t_s, theta_rad, phi_rad, phi_dot_rad_s, theta_dot_rad_s=None) -> Sections:
+    """Poincare points of a sampled series: where theta crosses a multiple of 2 pi.
+
+    The crossing is located by interpolating theta between the two samples
+    around it (cubic Hermite with theta_dot when given, else linear), and phi
+    is interpolated there with its slope phi_dot (cubic Hermite, error O(h^4));
+    the rates are interpolated linearly.  Crossings in both directions count.
+    Without theta_dot, theta_dot at the section is the finite difference of
+    the two samples.
+    """
+    t = np.asarray(t_s, dtype=float)
+    th = np.asarray(theta_rad, dtype=float)
+    ph = np.asarray(phi_rad, dtype=float)
+    phd = np.asarray(phi_dot_rad_s, dtype=float)
+    named = {"t": t, "theta": th, "phi": ph, "phi_dot": phd}
+    if theta_dot_rad_s is not None:
+        named["theta_dot"] = np.asarray(theta_dot_rad_s, dtype=float)
+    for name, a in named.items():
+        if a.ndim != 1 or a.size != t.size:
+            raise RigError(f"has shape {a.shape}; expected 1-D of length {t.size} like t",
+                           field=name)
+        if not np.all(np.isfinite(a)):
+            raise RigError("has non-finite values", field=name)
+    if t.size < 2 or not np.all(np.diff(t) > 0):
+        raise RigError("times must be at least two and strictly increasing", field="t")
+
+    m = np.floor(th / TWO_PI).astype(np.int64)
+    dm = np.diff(m)
+    i = np.repeat(np.flatnonzero(dm), np.abs(dm[dm != 0]))      # interval of each crossing
+    # within one interval the r-th multiple crossed, counted from the start
+    first = np.concatenate(([0], np.cumsum(np.abs(dm[dm != 0]))[:-1]))
+    r = np.arange(i.size) - np.repeat(first, np.abs(dm[dm != 0]))
+    up = dm[i] > 0
+    k = np.where(up, m[i] + 1 + r, m[i] - r)
+    target = TWO_PI * k
+
+    h = t[i + 1] - t[i]
+    s = (target - th[i]) / (th[i + 1] - th[i])
+    if "theta_dot" in named:
+        thd = named["theta_dot"]
+        for _ in range(4):      # Newton on the Hermite theta; linear s is the start
+            g = _hermite(th[i], th[i + 1], thd[i], thd[i + 1], h, s) - target
+            dg = _hermite_slope(th[i], th[i + 1], thd[i], thd[i + 1], h, s)
+            s = np.clip(s - g / np.where(dg == 0, np.inf, dg), 0.0, 1.0)
+        theta_dot = thd[i] + s * (thd[i + 1] - thd[i])
+    else:
+        theta_dot = (th[i + 1] - th[i]) / h
+    phi = _hermite(ph[i], ph[i + 1], phd[i], phd[i + 1], h, s)
+    return Sections(t=t[i] + s * h, theta=target, phi=phi, theta_dot=theta_dot,
+                    phi_dot=phd[i] + s * (phd[i + 1] - phd[i]), k=k)
+
+
+# ----------------------------------------------------------------- spectra
+
+@dataclass(frozen=True)
+class Spectrum:
+    """Welch power spectral density of one signal."""
+
+    f_hz: np.ndarray
+    psd: np.ndarray          # (signal unit)^2 / Hz, e.g. rad^2/Hz for phi
+    rate_hz: float
+    nperseg: int
+    n_segments: int          # independent-ish averages (sets the chi^2 dof)
+
+
+def power_spectrum(x, rate_hz: float, *, nperseg: int | None = None) -> Spectrum:
+    """Welch PSD of ``x`` sampled at ``rate_hz`` (Hann window, 50 % overlap).
+
+    Default segment length: the largest power of two giving at least 8
+    segments, so each PSD value averages about 15 periodograms (relative
+    scatter ~ 25 %) at a resolution of ``rate_hz / nperseg``.
+    For phi, pass it unwrapped unless the pendulum turns over (then pass
+    ``wrap_angle(phi)`` or ``sin(phi)``: a 2 pi step is broadband).
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 1 or x.size < 16:
+        raise RigError(f"x has shape {x.shape}; need a 1-D series of 16 or more samples",
+                       field="x")
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise RigError(f"rate_hz is {rate_hz}; it must be positive", field="rate_hz")
+    if nperseg is None:
+        nperseg = max(16, 2 ** int(np.floor(np.log2(x.size / 8))) if x.size >= 128 else x.size)
+    nperseg = int(min(nperseg, x.size))
+    f, p = signal.welch(x, fs=rate_hz, window="hann", nperseg=nperseg,
+                        noverlap=nperseg // 2, detrend="constant")
+    n_seg = 1 + (x.size - nperseg) // (nperseg - nperseg // 2)
+    return Spectrum(f, p, float(rate_hz), nperseg, int(n_seg))
+
+
+@dataclass(frozen=True)
+class SpectrumSummary:
+    """Peaks of a spectrum and how they relate to the crank frequency."""
+
+    peaks_hz: np.ndarray          # significant peaks, strongest first
+    broadband_fraction: float     # power away from the peaks / total power
+    harmonic_n: int | None        # smallest n with every peak on the grid f_crank / n
+    f_crank_hz: float
+
+
+def summarize_spectrum(spectrum: Spectrum, f_crank_hz: float, *, n_max: int = 16,
+                       alpha: float = 0.01, max_peaks: int = 12) -> SpectrumSummary:
+    """Significant peaks and the broadband fraction of a Welch spectrum.
+
+    A bin is a peak if it is a local maximum and exceeds the running median
+    of the spectrum (the broadband background) by the chi-squared quantile a
+    Welch average of ``n_segments`` periodograms reaches by chance with
+    probability ``alpha`` over all bins.  Peaks are then compared with the
+    harmonics of ``f_crank_hz / n`` (n <= n_max) within two bins.
+    """
+    f, p = spectrum.f_hz[1:], spectrum.psd[1:]            # drop DC
+    df = spectrum.rate_hz / spectrum.nperseg
+    dof = 2 * spectrum.n_segments
+    win = max(5, (len(p) // 50) | 1)
+    background = _running_median(p, win) / (1 - 2 / (9 * dof)) ** 3   # median -> mean
+    factor = stats.chi2.isf(alpha / len(p), dof) / dof
+    local_max = np.r_[False, (p[1:-1] > p[:-2]) & (p[1:-1] >= p[2:]), False]
+    cand = np.flatnonzero(local_max & (p > factor * background))
+    cand = cand[np.argsort(p[cand])[::-1]][:max_peaks]
+    near = np.zeros(len(p), bool)
+    for c in cand:
+        near[max(0, c - 2):c + 3] = True           # Hann main lobe: +-2 bins
+    total = p.sum()
+    broadband = float(p[~near].sum() / total) if total > 0 else 0.0
+    peaks = f[cand]
+    harmonic_n = None
+    if peaks.size and f_crank_hz > 0:
+        for n in range(1, n_max + 1):
+            base = f_crank_hz / n
+            if np.all(np.abs(peaks - np.round(peaks / base) * base) <= 2 * df):
+                harmonic_n = n
+                break
+    return SpectrumSummary(peaks, broadband, harmonic_n, float(f_crank_hz))
+
+
+def _running_median(x, win):
+    pad = win // 2
+    xp = np.pad(x, pad, mode="edge")
+    return np.median(np.lib.stride_tricks.sliding_window_view(xp, win), axis=1)
+
+
+# -------------------------------------------------------------- classifier
+
+@dataclass(frozen=True)
+class SteadyState:
+    """A classified steady state."""
+
+    kind: str                 # "periodic", "quasi-periodic" or "chaotic"
+    period: int | None        # crank revolutions per period, when periodic
+    confidence: float         # 0..1
+    reason: str               # human-readable: what was measured and decided
+    K: float                  # 0-1 test K of the wrapped section phi (nan if meaningless)
+    noise_rad: float          # estimated scatter of a section point about its orbit point
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    n: int
+    sigma: np.ndarray         # per-coordinate within-cluster std (rad)
+    separation: float         # min distance between cluster centres, in noise units
+    drift: float              # serial correlation of the residuals
+    settling: bool            # residuals shrink over the record
+
+
+def _cluster_stats(phi, v, n, floor):
+    """Cluster points by index mod n; centre, per-coordinate scatter, separation."""
+    N = phi.size
+    cls = np.arange(N) % n
+    z = np.exp(1j * phi)
+    mu_phi = np.angle(np.bincount(cls, z.real, n) + 1j * np.bincount(cls, z.imag, n))
+    mu_v = np.bincount(cls, v, n) / np.bincount(cls, minlength=n)
+    res = np.column_stack((wrap_angle(phi - mu_phi[cls]), v - mu_v[cls]))
+    sigma = np.sqrt((res ** 2).sum(axis=0) / (N - n))
+    scale = np.maximum(sigma, floor)
+    sep = np.inf
+    if n > 1:
+        dphi = wrap_angle(mu_phi[:, None] - mu_phi[None, :]) / scale[0]
+        dv = (mu_v[:, None] - mu_v[None, :]) / scale[1]
+        d = np.hypot(dphi, dv)
+        sep = float(d[~np.eye(n, dtype=bool)].min())
+    rn = res / scale
+    num = (rn[:-n] * rn[n:]).sum()
+    den = (rn ** 2).sum()
+    drift = float(num / den) if den > 0 else 0.0
+    thirds = np.array_split(np.hypot(rn[:, 0], rn[:, 1]), 3)
+    settling = bool(np.sqrt(np.mean(thirds[2] ** 2)) < 0.5 * np.sqrt(np.mean(thirds[0] ** 2)))
+    return _Candidate(n, sigma, sep, drift, settling)
+
+
+def _unpredictability(phi, v, scale):
+    """Nearest-neighbour forecast error over the spread, squared (~1 for noise).
+
+    For a noisy fixed point successive points are independent and the
+    successor of a point's nearest neighbour is as far from its own successor
+    as two random points; for deterministic dynamics it is much closer.
+    """
+    P = np.column_stack((wrap_angle(phi - np.angle(np.exp(1j * phi).mean())), v - v.mean()))
+    P = P / scale
+    tree = cKDTree(P[:-1])
+    _, j = tree.query(P[:-1], k=2)
+    nb = j[:, 1]
+    err = ((P[1:] - P[nb + 1]) ** 2).sum(axis=1).mean()
+    spread = ((P - P.mean(axis=0)) ** 2).sum(axis=1).mean()
+    return float(err / (2 * spread)) if spread > 0 else 0.0
+
+
+def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectrum | None = None,
+                          n_max: int = 16, resolution_rad: float = 0.0, atol_rad: float = 1e-6,
+                          alpha: float = 0.01, seed: int = 0) -> SteadyState:
+    """Classify a steady state from its Poincare points.
+
+    sections: anything with arrays ``phi`` (rad), ``phi_dot``, ``theta_dot``
+        (rad/s), e.g. :class:`Sections` or the simulator's section events,
+        taken after the transient.
+    K: the 0-1 test K, if already computed; else it is computed here from the
+        wrapped section phi.
+    spectrum: a Welch spectrum of phi, used as supporting evidence.
+    n_max: largest period looked for (in crank revolutions).
+    resolution_rad: resolution of phi (e.g. an encoder step); scatter below it
+        is not resolved.  atol_rad: the same for computed data (integrator
+        error).  alpha: false-alarm probability of each statistical test.
+
+    Points are compared in (phi on the circle, phi_dot / mean |theta_dot|),
+    both in rad, each coordinate measured in units of its own noise.
+    """
+    phi = np.asarray(sections.phi, dtype=float)
+    phi_dot = np.asarray(sections.phi_dot, dtype=float)
+    theta_dot = np.asarray(sections.theta_dot, dtype=float)
+    N = phi.size
+    if N < 8:
+        raise RigError(f"{N} section points; classifying a steady state needs at least 8 "
+                       "(and a few hundred for confidence)", field="sections")
+    for name, a in (("phi", phi), ("phi_dot", phi_dot), ("theta_dot", theta_dot)):
+        if a.shape != (N,) or not np.all(np.isfinite(a)):
+            raise RigError(f"must be {N} finite values", field=f"sections.{name}")
+    omega = np.abs(theta_dot).mean()
+    if omega <= 0:
+        raise RigError("the crank does not turn (mean |theta_dot| = 0)", field="sections.theta_dot")
+    phi = phi_on_circle(phi)
+    v = phi_dot / omega                    # rad of phi per rad of crank
+    floor = np.array([max(resolution_rad, atol_rad), atol_rad])
+    n_top = min(n_max, N // 3)             # at least 3 points per cluster
+    notes: list[str] = []
+    if n_top < n_max:
+        notes.append(f"only periods up to {n_top} checked ({N} points)")
+
+    zres = None
+    if K is None:
+        zres = zero_one_test(phi, seed=seed, resolution=floor[0])
+        K = zres.K
+    warnings = list(zres.warnings) if zres is not None else []
+
+    cands = [_cluster_stats(phi, v, n, floor) for n in range(1, n_top + 1)]
+    sig_min = np.min([c.sigma for c in cands], axis=0)
+    z_N = stats.norm.isf(alpha / N)        # no point should cross half-way by chance
+    drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
+
+    period, conf, why = None, 0.0, ""
+    for c in cands:
+        resolved = np.all(c.sigma <= floor)
+        if not resolved:
+            # the scatter for this n must be the noise floor seen at the best lag
+            dof_n, dof_m = N - c.n, N - 1
+            F = stats.f.isf(alpha, dof_n, dof_m)
+            at_floor = (c.sigma <= floor) | (c.sigma ** 2 <= F * np.maximum(sig_min, floor) ** 2)
+            if not np.all(at_floor):
+                continue
+        if c.n == 1:
+            if not resolved:
+                u = _unpredictability(phi, v, np.maximum(c.sigma, floor))
+                if u < 1 - 3 / np.sqrt(N):
+                    continue
+                why = (f"one point per revolution, scattered like noise (nearest-neighbour "
+                       f"forecast error ratio {u:.2f} ~ 1)")
+                conf = float(np.clip(1 - (1 - u) * np.sqrt(N) / 3, 0.5, 1.0))
+            else:
+                why = f"all {N} section points agree to {c.sigma.max():.1e} rad"
+                conf = 1.0
+        else:
+            if c.separation / 2 <= z_N:
+                continue
+            p_cross = N * stats.norm.sf(c.separation / 2)
+            conf = float(np.clip(1 - p_cross, 0.0, 1.0))
+            why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
+                   f"(needs > {2 * z_N:.1f})")
+        if not resolved and c.drift > drift_lim:
+            if not c.settling:
+                notes.append(f"period {c.n} rejected: its residuals drift (serial "
+                             f"correlation {c.drift:.2f}), as near a resonance of a torus")
+                continue
+            conf *= 0.5
+            why += "; still settling (scatter shrinks over the record: use a longer transient)"
+        period = c.n
+        noise = float(np.hypot(*np.maximum(c.sigma, 0)))
+        break
+
+    spec = None
+    if spectrum is not None:
+        f_crank = omega / TWO_PI
+        spec = summarize_spectrum(spectrum, f_crank, n_max=n_max, alpha=alpha)
+        notes.append(_spectrum_note(spec))
+
+    if period == 1 and zres is not None:
+        # one noisy point per revolution: the 0-1 test sees only the noise and
+        # says K ~ 1; that number says nothing about the dynamics.
+        K = np.nan
+        notes.append("K of the section series set to nan: it is one noisy point "
+                     "(use phi sampled in time for the 0-1 test)")
+    Ktxt = "K = nan" if not np.isfinite(K) else f"K = {K:.2f}"
+    if period is not None:
+        if np.isfinite(K) and K > 0.5:
+            conf *= 0.5
+            notes.append(f"but the 0-1 test disagrees ({Ktxt})")
+        if spec is not None and spec.harmonic_n is not None and period % spec.harmonic_n:
+            conf *= 0.8
+            notes.append("spectrum peaks do not fit this period")
+        reason = f"period {period}: {why}; {Ktxt}"
+        return SteadyState("periodic", period, round(conf, 3), _join(reason, notes), float(K),
+                           noise, warnings)
+
+    # not periodic up to n_top: the 0-1 test decides between torus and chaos
+    noise = float(np.hypot(*np.maximum(sig_min, floor)))
+    if not np.isfinite(K):
+        return SteadyState("periodic", 1, 0.3, _join(
+            "section series degenerate for the 0-1 test, but the points did not pass as "
+            "period 1", notes), float(K), noise, warnings)
+    kind = "chaotic" if K > 0.5 else "quasi-periodic"
+    conf = float(np.clip(abs(K - 0.5) * 2, 0, 1))
+    reason = f"{kind}: no period up to {n_top} revolutions fits the section points; {Ktxt}"
+    if spec is not None:
+        broadband_says_chaos = spec.broadband_fraction > 0.5
+        if broadband_says_chaos != (kind == "chaotic"):
+            conf *= 0.7
+    longer = _longer_period(phi, v, floor, n_top, min(N // 3, 4 * n_max), z_N, alpha)
+    if longer is not None:
+        conf *= 0.5
+        notes.append(f"the points look like period {longer} > n_max = {n_max}: raise n_max "
+                     "to classify it")
+    if zres is not None and zres.oversampled:
+        conf *= 0.7
+    return SteadyState(kind, None, round(conf, 3), _join(reason, notes), float(K), noise,
+                       warnings)
+
+
+def _longer_period(phi, v, floor, n_lo, n_hi, z_N, alpha):
+    """Smallest n in (n_lo, n_hi] whose clusters are tight and separated, or None."""
+    N = phi.size
+    cands = [_cluster_stats(phi, v, n, floor) for n in range(n_lo + 1, n_hi + 1)]
+    if not cands:
+        return None
+    sig_min = np.min([c.sigma for c in cands], axis=0)
+    for c in cands:
+        F = stats.f.isf(alpha, N - c.n, N - 1)
+        tight = (c.sigma <= floor) | (c.sigma ** 2 <= F * np.maximum(sig_min, floor) ** 2)
+        if np.all(tight) and c.separation / 2 > z_N:
+            return c.n
+    return None
+
+
+def _spectrum_note(spec: SpectrumSummary) -> str:
+    if spec.peaks_hz.size == 0:
+        return f"spectrum: no significant peak, broadband fraction {spec.broadband_fraction:.2f}"
+    lines = (f"spectrum: {spec.peaks_hz.size} peaks (strongest {spec.peaks_hz[0]:.3g} Hz), "
+             f"broadband fraction {spec.broadband_fraction:.2f}, ")
+    if spec.harmonic_n is None:
+        return lines + f"peaks not all on harmonics of f_crank/n for n <= 16 (incommensurate)"
+    return lines + f"all peaks on harmonics of f_crank/{spec.harmonic_n}"
+
+
+def _join(reason: str, notes: list[str]) -> str:
+    return "; ".join([reason] + [n for n in notes if n])
