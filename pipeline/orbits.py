@@ -25,6 +25,10 @@ from model.errors import RigError
 from pipeline.chaos import phi_on_circle, wrap_angle, zero_one_test
 
 TWO_PI = 2 * np.pi
+# A spectral peak lies on a harmonic if within this many frequency bins of it:
+# the interpolated peak position is good to a few hundredths of a bin, so a
+# quarter bin leaves room for the scatter of the mean crank frequency.
+PEAK_TOL_BINS = 0.25
 
 
 @dataclass(frozen=True)
@@ -167,7 +171,7 @@ def summarize_spectrum(spectrum: Spectrum, f_crank_hz: float, *, n_max: int = 16
     of the spectrum (the broadband background) by the chi-squared quantile a
     Welch average of ``n_segments`` periodograms reaches by chance with
     probability ``alpha`` over all bins.  Peaks are then compared with the
-    harmonics of ``f_crank_hz / n`` (n <= n_max) within two bins.
+    harmonics of ``f_crank_hz / n`` (n <= n_max) within ``PEAK_TOL_BINS``.
     """
     f, p = spectrum.f_hz[1:], spectrum.psd[1:]            # drop DC
     df = spectrum.rate_hz / spectrum.nperseg
@@ -183,15 +187,28 @@ def summarize_spectrum(spectrum: Spectrum, f_crank_hz: float, *, n_max: int = 16
         near[max(0, c - 2):c + 3] = True           # Hann main lobe: +-2 bins
     total = p.sum()
     broadband = float(p[~near].sum() / total) if total > 0 else 0.0
-    peaks = f[cand]
+    peaks = f[cand] + df * _parabolic_offset(np.log(np.maximum(p, p.max() * 1e-300)), cand)
     harmonic_n = None
     if peaks.size and f_crank_hz > 0:
         for n in range(1, n_max + 1):
             base = f_crank_hz / n
-            if np.all(np.abs(peaks - np.round(peaks / base) * base) <= 2 * df):
+            if np.all(np.abs(peaks - np.round(peaks / base) * base) <= PEAK_TOL_BINS * df):
                 harmonic_n = n
                 break
     return SpectrumSummary(peaks, broadband, harmonic_n, float(f_crank_hz))
+
+
+def _parabolic_offset(logp, i):
+    """Peak position between bins, in bins, from a parabola through log PSD.
+
+    For a Hann window this is accurate to a few hundredths of a bin
+    (Gasior & Gonzalez, CERN-AB-2004-023), against half a bin for the bin
+    centre itself.
+    """
+    i = np.clip(i, 1, len(logp) - 2)
+    a, b, c = logp[i - 1], logp[i], logp[i + 1]
+    den = a - 2 * b + c
+    return np.where(den < 0, 0.5 * (a - c) / np.where(den == 0, -1, den), 0.0)
 
 
 def _running_median(x, win):
@@ -330,11 +347,12 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         if c.n == 1:
             if not resolved:
                 u = _unpredictability(phi, v, np.maximum(c.sigma, floor))
-                if u < 1 - 3 / np.sqrt(N):
+                # for noise u ~ 1 +- 1/sqrt(N); deterministic dynamics give u << 1
+                if u < 1 - z_N / np.sqrt(N):
                     continue
                 why = (f"one point per revolution, scattered like noise (nearest-neighbour "
                        f"forecast error ratio {u:.2f} ~ 1)")
-                conf = float(np.clip(1 - (1 - u) * np.sqrt(N) / 3, 0.5, 1.0))
+                conf = float(stats.norm.cdf(z_N - (1 - u) * np.sqrt(N)))
             else:
                 why = f"all {N} section points agree to {c.sigma.max():.1e} rad"
                 conf = 1.0
@@ -371,8 +389,13 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     Ktxt = "K = nan" if not np.isfinite(K) else f"K = {K:.2f}"
     if period is not None:
         if np.isfinite(K) and K > 0.5:
-            conf *= 0.5
-            notes.append(f"but the 0-1 test disagrees ({Ktxt})")
+            if zres is None:          # the caller's K, e.g. from phi sampled in time
+                conf *= 0.5
+                notes.append(f"but the 0-1 test disagrees ({Ktxt})")
+            else:
+                notes.append(f"the 0-1 test on these {N} section points disagrees ({Ktxt}): "
+                             f"a period-{period} series has {period} resonant frequencies "
+                             "and needs a longer record for K")
         if spec is not None and spec.harmonic_n is not None and period % spec.harmonic_n:
             conf *= 0.8
             notes.append("spectrum peaks do not fit this period")
