@@ -29,6 +29,9 @@ TWO_PI = 2 * np.pi
 # the interpolated peak position is good to a few hundredths of a bin, so a
 # quarter bin leaves room for the scatter of the mean crank frequency.
 PEAK_TOL_BINS = 0.25
+# Clusters that drift but whose return steps shrink below this fraction over
+# the record are a transient still dying out (a period, settling), not a torus.
+SETTLED_SHRINK = 0.5
 
 
 @dataclass(frozen=True)
@@ -238,7 +241,7 @@ class _Candidate:
     sigma: np.ndarray         # per-coordinate within-cluster std (rad)
     separation: float         # min distance between cluster centres, in noise units
     drift: float              # serial correlation of the residuals
-    settling: bool            # residuals shrink over the record
+    shrink: float             # return step in the last third / in the first third
 
 
 def _cluster_stats(phi, v, n, floor):
@@ -261,9 +264,11 @@ def _cluster_stats(phi, v, n, floor):
     num = (rn[:-n] * rn[n:]).sum()
     den = (rn ** 2).sum()
     drift = float(num / den) if den > 0 else 0.0
-    thirds = np.array_split(np.hypot(rn[:, 0], rn[:, 1]), 3)
-    settling = bool(np.sqrt(np.mean(thirds[2] ** 2)) < 0.5 * np.sqrt(np.mean(thirds[0] ** 2)))
-    return _Candidate(n, sigma, sep, drift, settling)
+    # A transient still dying out moves each point less and less from one
+    # return to the next; a torus near resonance moves it steadily along an arc.
+    steps = np.array_split(np.hypot(*(rn[n:] - rn[:-n]).T), 3)
+    shrink = float(np.median(steps[2]) / max(np.median(steps[0]), 1e-300))
+    return _Candidate(n, sigma, sep, drift, shrink)
 
 
 def _unpredictability(phi, v, scale):
@@ -334,7 +339,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     z_N = stats.norm.isf(alpha / N)        # no point should cross half-way by chance
     drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
 
-    period, conf, why = None, 0.0, ""
+    period, conf, why, drifting = None, 0.0, "", None
     for c in cands:
         resolved = np.all(c.sigma <= floor)
         if not resolved:
@@ -364,9 +369,12 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
             why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
                    f"(needs > {2 * z_N:.1f})")
         if not resolved and c.drift > drift_lim:
-            if not c.settling:
-                notes.append(f"period {c.n} rejected: its residuals drift (serial "
-                             f"correlation {c.drift:.2f}), as near a resonance of a torus")
+            if c.shrink > SETTLED_SHRINK:
+                drifting = c
+                notes.append(f"period {c.n} rejected: its points drift (serial correlation "
+                             f"{c.drift:.2f}), as on a torus near resonance, or as a period-"
+                             f"{c.n} orbit settling slowly (return steps x{c.shrink:.2f} over "
+                             "the record): if so, a longer transient will show it")
                 continue
             conf *= 0.5
             why += "; still settling (scatter shrinks over the record: use a longer transient)"
@@ -423,6 +431,8 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
                      "to classify it")
     if zres is not None and zres.oversampled:
         conf *= 0.7
+    if drifting is not None:
+        conf = min(conf, 0.5)
     return SteadyState(kind, None, round(conf, 3), _join(reason, notes), float(K), noise,
                        warnings)
 

@@ -244,3 +244,25 @@ def test_a_given_k_and_spectrum_enter_the_reason():
 def test_too_few_sections_is_a_rig_error():
     with pytest.raises(RigError):
         classify_steady_state(period_n_sections(1, N=5))
+
+
+def settling_period3(lam, N=1000, seed=0):
+    """A period-3 orbit approached along its stable direction, multiplier lam per revolution."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(N)
+    c = np.array([[0.3, 0.1], [-1.0, -0.2], [2.0, 0.3]])
+    d = 1e-2 * rng.standard_normal((3, 2))
+    pts = c[k % 3] + d[k % 3] * lam ** k[:, None]
+    return SimpleNamespace(phi=pts[:, 0], phi_dot=9.0 * pts[:, 1], theta_dot=9.0 * np.ones(N))
+
+
+def test_a_transient_dying_out_is_periodic_but_flagged():
+    s = classify_steady_state(settling_period3(0.99))
+    assert s.period == 3 and "settling" in s.reason and s.confidence <= 0.5
+
+
+def test_a_very_slow_transient_is_not_claimed_with_confidence():
+    # multiplier 0.9995 per revolution: over 1000 revolutions indistinguishable
+    # from a slow drift along a torus; whatever the verdict, it must be unsure
+    s = classify_steady_state(settling_period3(0.9995))
+    assert s.confidence <= 0.5 and "longer transient" in s.reason
