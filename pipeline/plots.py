@@ -1,0 +1,168 @@
+"""Figures of the nonlinear-dynamics analysis, saved as PNG.
+
+Each function takes arrays or result dataclasses and a path, draws one
+figure with matplotlib's Agg canvas (no pyplot, no GUI, the caller's backend
+untouched) and writes it atomically: to a temporary file in the same
+directory, then renamed.  An existing file is only replaced with ``force``.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from model.errors import RigError
+from pipeline.chaos import ZeroOneResult, wrap_angle
+
+DPI = 120
+
+
+def _new_figure(width_in=6.4, height_in=4.8):
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path, force: bool) -> Path:
+    path = Path(path)
+    if path.exists() and not force:
+        raise RigError("exists; pass force=True to replace it", path=path)
+    if not path.parent.is_dir():
+        raise RigError("directory does not exist", path=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _break_at_wraps(phi):
+    """Indices where a wrapped angle jumps by more than pi (a line there would cross the plot)."""
+    return np.flatnonzero(np.abs(np.diff(phi)) > np.pi) + 1
+
+
+def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bool = True,
+                        title: str | None = None, force: bool = False) -> Path:
+    """Phase portrait (phi, phi_dot) with the Poincare points on top (paper Fig. 4).
+
+    sections: anything with arrays ``phi`` and ``phi_dot`` (e.g.
+    :class:`pipeline.orbits.Sections`), drawn as red dots.  wrap: draw phi on
+    the circle, (-pi, pi] rad, which a turning-over pendulum needs.
+    """
+    phi = np.asarray(phi_rad, dtype=float)
+    phid = np.asarray(phi_dot_rad_s, dtype=float)
+    if phi.shape != phid.shape or phi.ndim != 1:
+        raise RigError(f"phi {phi.shape} and phi_dot {phid.shape} must be 1-D of one length",
+                       field="phi, phi_dot")
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    if wrap:
+        phi = wrap_angle(phi)
+        cut = _break_at_wraps(phi)
+        phi = np.insert(phi, cut, np.nan)
+        phid = np.insert(phid, cut, np.nan)
+    ax.plot(phi, phid, lw=0.4, color="0.3", label="trajectory")
+    if sections is not None:
+        sp = np.asarray(sections.phi, dtype=float)
+        ax.plot(wrap_angle(sp) if wrap else sp, np.asarray(sections.phi_dot, dtype=float),
+                ".", ms=3, color="tab:red", label=f"Poincare points ({np.size(sp)})")
+        ax.legend(loc="upper right", fontsize="small")
+    ax.set_xlabel(r"$\phi$ [rad]" + (" (wrapped)" if wrap else ""))
+    ax.set_ylabel(r"$\dot\phi$ [rad/s]")
+    if wrap:
+        ax.set_xlim(-np.pi, np.pi)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path, force)
+
+
+def plot_spectrum(path, spectrum, *, f_max_hz: float | None = None, peaks_hz=None,
+                  title: str | None = None, force: bool = False) -> Path:
+    """Welch power spectral density on a log scale (paper Fig. 5).
+
+    spectrum: :class:`pipeline.orbits.Spectrum`; peaks_hz: frequencies to mark.
+    """
+    f, p = np.asarray(spectrum.f_hz), np.asarray(spectrum.psd)
+    fig = _new_figure(6.4, 3.6)
+    ax = fig.add_subplot()
+    keep = f > 0
+    ax.semilogy(f[keep], p[keep], lw=0.7)
+    if peaks_hz is not None and np.size(peaks_hz):
+        for fp in np.atleast_1d(peaks_hz):
+            ax.axvline(fp, color="tab:red", lw=0.5, ls=":")
+    ax.set_xlim(0, f_max_hz if f_max_hz else f[-1])
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [unit$^2$/Hz]")
+    ax.set_title(title or f"Welch, {spectrum.nperseg} samples/segment, "
+                          f"resolution {spectrum.rate_hz / spectrum.nperseg:.3g} Hz")
+    return _save(fig, path, force)
+
+
+def plot_pq(path, result: ZeroOneResult, *, title: str | None = None,
+            force: bool = False) -> Path:
+    """The translation variables (p_c, q_c) of a 0-1 test for its ``c_pq`` (paper Fig. 6)."""
+    fig = _new_figure(4.8, 4.8)
+    ax = fig.add_subplot()
+    ax.plot(result.p, result.q, lw=0.4)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(r"$p_c$")
+    ax.set_ylabel(r"$q_c$")
+    K = "nan" if not np.isfinite(result.K) else f"{result.K:.2f}"
+    ax.set_title(title or f"c = {result.c_pq:.3g} rad, N = {result.n_samples}, K = {K}")
+    return _save(fig, path, force)
+
+
+def plot_kc(path, results: dict[str, ZeroOneResult], *, title: str | None = None,
+            force: bool = False) -> Path:
+    """K_c against c for one or more series (paper Fig. 8b); labels are the dict keys."""
+    fig = _new_figure(6.4, 3.6)
+    ax = fig.add_subplot()
+    for label, r in results.items():
+        K = "nan" if not np.isfinite(r.K) else f"{r.K:.2f}"
+        ax.plot(r.c, r.K_c, ".-", lw=0.5, ms=3, label=f"{label} (K = {K})")
+    ax.set_xlabel("c [rad]")
+    ax.set_ylabel(r"$K_c$")
+    ax.set_ylim(-0.2, 1.2)
+    ax.legend(fontsize="small")
+    if title:
+        ax.set_title(title)
+    return _save(fig, path, force)
+
+
+def _k_curves(path, x, curves, xlabel, logx, title, force):
+    fig = _new_figure(6.4, 3.6)
+    ax = fig.add_subplot()
+    for label, k in curves.items():
+        ax.plot(x, k, "o-", ms=3, lw=0.8, label=label)
+    if logx:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("K")
+    ax.set_ylim(-0.2, 1.2)
+    ax.axhline(0, color="0.7", lw=0.5)
+    ax.axhline(1, color="0.7", lw=0.5)
+    ax.legend(fontsize="small")
+    if title:
+        ax.set_title(title)
+    return _save(fig, path, force)
+
+
+def plot_k_vs_length(path, lengths, curves: dict[str, np.ndarray], *,
+                     title: str | None = None, force: bool = False) -> Path:
+    """K against the length N of the series (paper Fig. 8a); one curve per dict entry."""
+    return _k_curves(path, np.asarray(lengths), curves, "series length N [samples]", True,
+                     title, force)
+
+
+def plot_k_vs_step(path, steps_s, curves: dict[str, np.ndarray], *,
+                   title: str | None = None, force: bool = False) -> Path:
+    """K against the time-subsampling step in s; one curve per dict entry."""
+    return _k_curves(path, np.asarray(steps_s), curves, "sampling step [s]", True, title, force)
