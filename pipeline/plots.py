@@ -137,11 +137,17 @@ def plot_kc(path, results: dict[str, ZeroOneResult], *, title: str | None = None
     return _save(fig, path, force)
 
 
-def _k_curves(path, x, curves, xlabel, logx, title, force):
+def _k_curves(path, x, curves, xlabel, logx, title, force, flagged=None):
     fig = _new_figure(6.4, 3.6)
     ax = fig.add_subplot()
     for label, k in curves.items():
-        ax.plot(x, k, "o-", ms=3, lw=0.8, label=label)
+        line, = ax.plot(x, k, "o-", ms=3, lw=0.8, label=label)
+        if flagged is not None and label in flagged:
+            f = np.asarray(flagged[label], bool)
+            ax.plot(np.asarray(x)[f], np.asarray(k)[f], "o", ms=8, mfc="none",
+                    color=line.get_color())
+    if flagged is not None:
+        ax.plot([], [], "o", ms=8, mfc="none", color="0.3", label="warned: oversampled")
     if logx:
         ax.set_xscale("log")
     ax.set_xlabel(xlabel)
@@ -162,7 +168,12 @@ def plot_k_vs_length(path, lengths, curves: dict[str, np.ndarray], *,
                      title, force)
 
 
-def plot_k_vs_step(path, steps_s, curves: dict[str, np.ndarray], *,
-                   title: str | None = None, force: bool = False) -> Path:
-    """K against the time-subsampling step in s; one curve per dict entry."""
-    return _k_curves(path, np.asarray(steps_s), curves, "sampling step [s]", True, title, force)
+def plot_k_vs_step(path, steps_s, curves: dict[str, np.ndarray], *, flagged=None,
+                   xlabel: str = "sampling step [s]", title: str | None = None,
+                   force: bool = False) -> Path:
+    """K against the time-subsampling step; one curve per dict entry.
+
+    flagged: optional dict (same keys) of boolean arrays, True where the 0-1
+    test warned of oversampling; those points get a ring.
+    """
+    return _k_curves(path, np.asarray(steps_s), curves, xlabel, True, title, force, flagged)
