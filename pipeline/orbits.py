@@ -288,6 +288,62 @@ def _unpredictability(phi, v, scale):
     return float(err / (2 * spread)) if spread > 0 else 0.0
 
 
+@dataclass(frozen=True)
+class _Period:
+    n: int
+    confidence: float
+    why: str
+    noise_rad: float
+
+
+def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
+    """The smallest n whose groups (index mod n) are tight, resolved and steady.
+
+    Returns ``(_Period or None, drifted)``, drifted telling whether a candidate
+    was turned down only for drifting; appends to ``notes`` why.
+    """
+    N = phi.size
+    drifted = False
+    drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
+    for c in cands:
+        resolved = np.all(c.sigma <= floor)
+        if not resolved:
+            # the scatter for this n must be the noise floor seen at the best n
+            F = stats.f.isf(alpha, N - c.n, N - 1)
+            at_floor = (c.sigma <= floor) | (c.sigma ** 2 <= F * np.maximum(sig_min, floor) ** 2)
+            if not np.all(at_floor):
+                continue
+        if c.n == 1:
+            if resolved:
+                why, conf = f"all {N} section points agree to {c.sigma.max():.1e} rad", 1.0
+            else:
+                u = _unpredictability(phi, v, np.maximum(c.sigma, floor))
+                # for noise u ~ 1 +- 1/sqrt(N); deterministic dynamics give u << 1
+                if u < 1 - z_N / np.sqrt(N):
+                    continue
+                why = (f"one point per revolution, scattered like noise (nearest-neighbour "
+                       f"forecast error ratio {u:.2f} ~ 1)")
+                conf = float(stats.norm.cdf(z_N - (1 - u) * np.sqrt(N)))
+        else:
+            if c.separation / 2 <= z_N:
+                continue
+            conf = float(np.clip(1 - N * stats.norm.sf(c.separation / 2), 0.0, 1.0))
+            why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
+                   f"(needs > {2 * z_N:.1f})")
+        if not resolved and c.drift > drift_lim:
+            if c.shrink > SETTLED_SHRINK:
+                drifted = True
+                notes.append(f"period {c.n} rejected: its points drift (serial correlation "
+                             f"{c.drift:.2f}), as on a torus near resonance, or as a period-"
+                             f"{c.n} orbit settling slowly (return steps x{c.shrink:.2f} over "
+                             "the record): if so, a longer transient will show it")
+                continue
+            conf *= 0.5
+            why += "; still settling (scatter shrinks over the record: use a longer transient)"
+        return _Period(c.n, conf, why, float(np.hypot(*c.sigma))), drifted
+    return None, drifted
+
+
 def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectrum | None = None,
                           n_max: int = 16, resolution_rad: float = 0.0, atol_rad: float = 1e-6,
                           alpha: float = 0.01, seed: int = 0) -> SteadyState:
@@ -337,50 +393,8 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     cands = [_cluster_stats(phi, v, n, floor) for n in range(1, n_top + 1)]
     sig_min = np.min([c.sigma for c in cands], axis=0)
     z_N = stats.norm.isf(alpha / N)        # no point should cross half-way by chance
-    drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
-
-    period, conf, why, drifting = None, 0.0, "", None
-    for c in cands:
-        resolved = np.all(c.sigma <= floor)
-        if not resolved:
-            # the scatter for this n must be the noise floor seen at the best lag
-            dof_n, dof_m = N - c.n, N - 1
-            F = stats.f.isf(alpha, dof_n, dof_m)
-            at_floor = (c.sigma <= floor) | (c.sigma ** 2 <= F * np.maximum(sig_min, floor) ** 2)
-            if not np.all(at_floor):
-                continue
-        if c.n == 1:
-            if not resolved:
-                u = _unpredictability(phi, v, np.maximum(c.sigma, floor))
-                # for noise u ~ 1 +- 1/sqrt(N); deterministic dynamics give u << 1
-                if u < 1 - z_N / np.sqrt(N):
-                    continue
-                why = (f"one point per revolution, scattered like noise (nearest-neighbour "
-                       f"forecast error ratio {u:.2f} ~ 1)")
-                conf = float(stats.norm.cdf(z_N - (1 - u) * np.sqrt(N)))
-            else:
-                why = f"all {N} section points agree to {c.sigma.max():.1e} rad"
-                conf = 1.0
-        else:
-            if c.separation / 2 <= z_N:
-                continue
-            p_cross = N * stats.norm.sf(c.separation / 2)
-            conf = float(np.clip(1 - p_cross, 0.0, 1.0))
-            why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
-                   f"(needs > {2 * z_N:.1f})")
-        if not resolved and c.drift > drift_lim:
-            if c.shrink > SETTLED_SHRINK:
-                drifting = c
-                notes.append(f"period {c.n} rejected: its points drift (serial correlation "
-                             f"{c.drift:.2f}), as on a torus near resonance, or as a period-"
-                             f"{c.n} orbit settling slowly (return steps x{c.shrink:.2f} over "
-                             "the record): if so, a longer transient will show it")
-                continue
-            conf *= 0.5
-            why += "; still settling (scatter shrinks over the record: use a longer transient)"
-        period = c.n
-        noise = float(np.hypot(*np.maximum(c.sigma, 0)))
-        break
+    found, drifting = _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes)
+    period = found.n if found is not None else None
 
     spec = None
     if spectrum is not None:
@@ -396,6 +410,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
                      "(use phi sampled in time for the 0-1 test)")
     Ktxt = "K = nan" if not np.isfinite(K) else f"K = {K:.2f}"
     if period is not None:
+        conf = found.confidence
         if np.isfinite(K) and K > 0.5:
             if zres is None:          # the caller's K, e.g. from phi sampled in time
                 conf *= 0.5
@@ -407,9 +422,9 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         if spec is not None and spec.harmonic_n is not None and period % spec.harmonic_n:
             conf *= 0.8
             notes.append("spectrum peaks do not fit this period")
-        reason = f"period {period}: {why}; {Ktxt}"
+        reason = f"period {period}: {found.why}; {Ktxt}"
         return SteadyState("periodic", period, round(conf, 3), _join(reason, notes), float(K),
-                           noise, warnings)
+                           found.noise_rad, warnings)
 
     # not periodic up to n_top: the 0-1 test decides between torus and chaos
     noise = float(np.hypot(*np.maximum(sig_min, floor)))
@@ -431,7 +446,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
                      "to classify it")
     if zres is not None and zres.oversampled:
         conf *= 0.7
-    if drifting is not None:
+    if drifting:
         conf = min(conf, 0.5)
     return SteadyState(kind, None, round(conf, 3), _join(reason, notes), float(K), noise,
                        warnings)
