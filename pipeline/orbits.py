@@ -330,16 +330,17 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             conf = float(np.clip(1 - N * stats.norm.sf(c.separation / 2), 0.0, 1.0))
             why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
                    f"(needs > {2 * z_N:.1f})")
-        if not resolved and c.drift > drift_lim:
-            if c.shrink > SETTLED_SHRINK:
-                drifted = True
-                notes.append(f"period {c.n} rejected: its points drift (serial correlation "
-                             f"{c.drift:.2f}), as on a torus near resonance, or as a period-"
-                             f"{c.n} orbit settling slowly (return steps x{c.shrink:.2f} over "
-                             "the record): if so, a longer transient will show it")
-                continue
+        if not resolved and c.shrink < SETTLED_SHRINK:
             conf *= 0.5
-            why += "; still settling (scatter shrinks over the record: use a longer transient)"
+            why += (f"; still settling (steps between returns shrink x{c.shrink:.2f} over "
+                    "the record: use a longer transient)")
+        elif not resolved and c.drift > drift_lim:
+            drifted = True
+            notes.append(f"period {c.n} rejected: its points drift (serial correlation "
+                         f"{c.drift:.2f}), as on a torus near resonance, or as a period-"
+                         f"{c.n} orbit settling slowly (return steps x{c.shrink:.2f} over "
+                         "the record): if so, a longer transient will show it")
+            continue
         return _Period(c.n, conf, why, float(np.hypot(*c.sigma))), drifted
     return None, drifted
 
@@ -406,8 +407,8 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         # one noisy point per revolution: the 0-1 test sees only the noise and
         # says K ~ 1; that number says nothing about the dynamics.
         K = np.nan
-        notes.append("K of the section series set to nan: it is one noisy point "
-                     "(use phi sampled in time for the 0-1 test)")
+        notes.append("K of the section series set to nan: a period-1 orbit gives one point "
+                     "per revolution (sample phi in time for the 0-1 test)")
     Ktxt = "K = nan" if not np.isfinite(K) else f"K = {K:.2f}"
     if period is not None:
         conf = found.confidence
@@ -426,8 +427,16 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         return SteadyState("periodic", period, round(conf, 3), _join(reason, notes), float(K),
                            found.noise_rad, warnings)
 
-    # not periodic up to n_top: the 0-1 test decides between torus and chaos
+    # not periodic up to n_top: the 0-1 test decides between torus and chaos,
+    # unless the points still converge onto a periodic orbit (a slow focus
+    # spirals like a torus, but its return steps shrink; a torus's do not)
     noise = float(np.hypot(*np.maximum(sig_min, floor)))
+    settling = next((c for c in cands if c.shrink < SETTLED_SHRINK), None)
+    if settling is not None:
+        return SteadyState("periodic", settling.n, 0.3, _join(
+            f"period {settling.n}, still settling: the points converge (steps between returns "
+            f"shrink x{settling.shrink:.2f} over the record) but have not arrived; "
+            f"use a longer transient; {Ktxt}", notes), float(K), noise, warnings)
     if not np.isfinite(K):
         return SteadyState("periodic", 1, 0.3, _join(
             "section series degenerate for the 0-1 test, but the points did not pass as "

@@ -266,3 +266,24 @@ def test_a_very_slow_transient_is_not_claimed_with_confidence():
     # from a slow drift along a torus; whatever the verdict, it must be unsure
     s = classify_steady_state(settling_period3(0.9995))
     assert s.confidence <= 0.5 and "longer transient" in s.reason
+
+
+def spiral_sections(n, lam, N=1000, seed=0):
+    """Section points spiralling into a period-n orbit (a weakly damped focus)."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(N)
+    centres = np.array([[0.2, 0.0], [-1.2, 0.3], [2.1, -0.3]])[:n]
+    ang = 0.9 * k
+    amp = 0.1 * lam ** k
+    phi = centres[k % n, 0] + amp * np.cos(ang) + 1e-9 * rng.standard_normal(N)
+    v = centres[k % n, 1] + amp * np.sin(ang)
+    return SimpleNamespace(phi=phi, phi_dot=9.0 * v, theta_dot=-9.0 * np.ones(N))
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_a_focus_spiralling_in_is_a_settling_period_not_a_torus(n):
+    # multiplier 0.998 per revolution: the points circle the orbit point like
+    # a torus, but the circles shrink (x0.26 over the record)
+    s = classify_steady_state(spiral_sections(n, 0.998))
+    assert (s.kind, s.period) == ("periodic", n) and "settling" in s.reason
+    assert s.confidence <= 0.5
