@@ -294,3 +294,14 @@ def test_subsample_picks_samples_at_the_stated_step():
     np.testing.assert_allclose(xs[:4], x[[0, 250, 500, 750]], rtol=1e-12)
     with pytest.raises(RigError):
         subsample(t, x, -1)
+
+
+def test_k_curves_are_the_test_on_prefixes_and_on_subsamples():
+    from pipeline.chaos import k_against_length, k_against_step
+    x = logistic(3.97, 3000)
+    K = k_against_length(x, [500, 3000], n_c=20)
+    assert K[0] == zero_one_test(x[:500], n_c=20).K and K[1] == zero_one_test(x, n_c=20).K
+    t = np.arange(3000) * 0.01
+    K = k_against_step(t, x, [0.01, 0.02], n_c=20)
+    assert K[0] == pytest.approx(zero_one_test(x, n_c=20).K, abs=1e-12)
+    assert K[1] == pytest.approx(zero_one_test(x[::2], n_c=20).K, abs=1e-12)
