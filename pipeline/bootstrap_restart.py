@@ -283,8 +283,8 @@ def _local_search(f, m, x_start, maxiter, settings, lower, upper):
 def bootstrap_restart(f: Objective, x0, n_runs: int, settings: RestartSettings = RestartSettings(), *,
                       bounds: tuple[np.ndarray, np.ndarray] | None = None,
                       checkpoint: str | os.PathLike | None = None, resume: bool = False,
-                      force: bool = False, callback: Callable[[Progress], None] | None = None
-                      ) -> RestartResult:
+                      force: bool = False, callback: Callable[[Progress], None] | None = None,
+                      fingerprint: str = "") -> RestartResult:
     """Minimise f(x, multiplicities) over x by Nelder-Mead with bootstrap restarting.
 
     - ``f(x, m)``: the objective at the scaled point x with run i counted m[i]
@@ -298,6 +298,8 @@ def bootstrap_restart(f: Objective, x0, n_runs: int, settings: RestartSettings =
       ``force=True`` starts afresh over it, otherwise a RigError.
     - ``callback(Progress)``: after the checkpoint of step 0 and of each round.
       It may raise (say, KeyboardInterrupt) to stop the fit; resume it later.
+    - ``fingerprint``: identifies what ``f`` computes (say, a hash of its data
+      and settings); a checkpoint with another fingerprint is not resumed.
     """
     x0 = np.asarray(x0, dtype=float).ravel()
     n = x0.size
@@ -315,6 +317,8 @@ def bootstrap_restart(f: Objective, x0, n_runs: int, settings: RestartSettings =
         raise RigError("the checkpoint's directory does not exist", path=path)
     identity = dict(n_runs=int(n_runs), x0=x0.tolist(), lower=lower.tolist(), upper=upper.tolist(),
                     settings={k: v for k, v in asdict(settings).items() if k != "n_rounds"})
+    if fingerprint:
+        identity["fingerprint"] = str(fingerprint)
     state = None
     if path is not None and path.exists():
         if resume:
@@ -421,6 +425,9 @@ def _load_checkpoint(path: Path, identity: dict) -> dict:
                                    f"{doc.get('settings', {}).get(name)!r}, this fit has {value!r}; "
                                    "resume with the same settings or start over with force",
                                    path=path, field=f"settings.{name}")
+        elif key == "fingerprint" and doc.get(key) != expected:
+            raise RigError("the checkpoint belongs to a fit of other data or with other settings; "
+                           "resume with the same inputs or start over with force", path=path, field=key)
         elif doc.get(key) != expected:
             raise RigError(f"the checkpoint belongs to a fit with another {key}; "
                            "resume with the same start or start over with force", path=path, field=key)

@@ -115,5 +115,112 @@ def simulate_cmd(
                f"mean crank speed over the second half {speed:.3f} rad/s")
 
 
+FIT_HELP = "Fit config (TOML, see configs/fit.toml); default: the paper's choice."
+
+
+def _fit_config_option(path: Path | None, seed: int | None = None):
+    from pipeline.fit_config import load_fit_config, paper_fit_config
+
+    config = paper_fit_config() if path is None else load_fit_config(path)
+    return config if seed is None else config.with_restart(seed=seed)
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+@app.command("identify")
+@user_errors
+def identify_cmd(
+    runs: list[Path] = typer.Argument(..., help="Recordings (HDF5) to fit, e.g. the paper's three step runs."),
+    out: Path = typer.Option(..., "--out", help="Fitted parameter set to write (TOML, the keys of configs/params/paper.toml)."),
+    init: Path = typer.Option(None, "--init", help="Start parameter set (TOML); default: the paper's values."),
+    fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
+    seed: int = typer.Option(None, "--seed", help="Seed of the bootstrap resamples (overrides the fit config)."),
+    report: Path = typer.Option(None, "--report", help="Directory for Fig. 2 (fit.png), Fig. 3 (restarts.png) and identify.json."),
+    checkpoint: Path = typer.Option(None, "--checkpoint", help="Checkpoint prefix; default: OUT.checkpoint (one JSON per stage)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from the checkpoints of a stopped fit."),
+    force: bool = typer.Option(False, "--force", help="Overwrite the output and start over existing checkpoints."),
+):
+    """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
+    from model.params import save_params
+    from pipeline.identify import identify, load_runs, result_header, write_report
+
+    if out.exists() and not force:
+        raise RigError("exists; pass --force to overwrite", path=out)
+    config = _fit_config_option(fit, seed)
+    start = load_params_option(init)
+    recordings = load_runs(runs, config)
+    for run in recordings:
+        for note in (f"profile from {run.profile_rule}, initial state from {run.initial_rule}",) + run.notes:
+            typer.echo(f"{run.source}: {note}")
+
+    def show(p):
+        pr = p.progress
+        typer.echo(f"stage {p.stage}/{p.n_stages} ({p.stage_name}) round {pr.round}/{pr.n_rounds}  "
+                   f"best F_O {pr.f_best:.6g}  elapsed {_duration(pr.elapsed_s)}  "
+                   f"stage left ~{_duration(pr.eta_s)}")
+
+    prefix = checkpoint if checkpoint is not None else out.with_name(out.name + ".checkpoint")
+    result = identify(recordings, start, config, checkpoint=prefix, resume=resume, force=force, progress=show)
+    save_params(result.params, out, header=result_header(result), force=True)
+    sens = result.sensitivity
+    typer.echo(f"{'parameter':<24} {'start':>11} {'fitted':>11} {'bootstrap':>10} {'std.err.':>9}")
+    for k, name in enumerate(result.names):
+        flag = "  not determined" if name in sens.undetermined else ""
+        typer.echo(f"{name:<24} {result.initial[k]:>11.4g} {result.values[k]:>11.4g} "
+                   f"{result.spread_rel[k]:>9.2%} {sens.rse[k]:>9.2%}{flag}")
+    typer.echo(f"F_O = {result.f:.6g}; singular values of the Jacobian: "
+               + ", ".join(f"{v:.3g}" for v in sens.singular_values))
+    if sens.undetermined:
+        typer.echo(f"not determined by these data (95 % interval wider than +-{sens.rse_limit:.0%}): "
+                   + ", ".join(sens.undetermined))
+    if report is not None:
+        for path in write_report(result, recordings, report, force=force):
+            typer.echo(f"wrote {path}")
+    typer.echo(f"wrote {out} ({_duration(result.seconds)})")
+
+
+@app.command("compare")
+@user_errors
+def compare_cmd(
+    run: Path = typer.Argument(..., help="Recording (HDF5) to compare with its simulation."),
+    params: Path = typer.Option(None, "--params", help=PARAMS_HELP),
+    fit: Path = typer.Option(None, "--fit", help=FIT_HELP + " (for T_f, the weights and the grid)"),
+    transient: float = typer.Option(20.0, "--transient", help="Seconds left out of K, spectra, sections and mean speed."),
+    out: Path = typer.Option(None, "--out", help="JSON file of the numbers; default: RUN-stem.compare.json here."),
+    report: Path = typer.Option(None, "--report", help="Directory for the figures."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+):
+    """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
+    from pipeline.compare import compare, plot_comparison, save_comparison
+    from pipeline.identify import load_runs
+
+    out = out if out is not None else Path(f"{run.stem}.compare.json")
+    if out.exists() and not force:
+        raise RigError("exists; pass --force to overwrite", path=out)
+    config = _fit_config_option(fit)
+    (recording,) = load_runs([run], config)
+    result = compare(recording, load_params_option(params), config, transient_s=transient)
+    typer.echo(f"{run}: F_O = {result.F_O:.4g}, RMS residual phi {result.rms_phi_rad:.4g} rad, "
+               f"omega_f {result.rms_omega_rad_s:.4g} rad/s (first {result.short_s:g} s: "
+               f"{result.rms_phi_short_rad:.4g} rad, {result.rms_omega_short_rad_s:.4g} rad/s)")
+    typer.echo(f"{'':<48} {'recording':>12} {'simulation':>12}")
+    for name, a, b in result.table():
+        typer.echo(f"{name:<48} {a:>12} {b:>12}")
+    typer.echo(f"predictable for {result.predictability_s:.3g} s (simulations one encoder count apart in phi_0); "
+               f"{'chaotic: compare the statistics, not the residuals' if result.chaotic else 'not chaotic over this run'}")
+    typer.echo(f"spectral distance {result.spectral_distance_db:.3g} dB; section points, KS statistic: "
+               f"phi {result.sections_ks_phi:.3f}, phi_dot {result.sections_ks_phi_dot:.3f}")
+    for note in result.notes:
+        typer.echo(f"note: {note}")
+    save_comparison(result, out, force=force)
+    typer.echo(f"wrote {out}")
+    if report is not None:
+        report.mkdir(parents=True, exist_ok=True)
+        for path in plot_comparison(result, report, force=force):
+            typer.echo(f"wrote {path}")
+
+
 if __name__ == "__main__":
     app()
