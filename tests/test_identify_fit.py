@@ -1,0 +1,144 @@
+"""The identification end to end: recovery of the paper's parameters from its three runs, resume, seeds.
+
+Recovery (issue 5): the paper's three runs (u0 = -10.8, -8.0, -6.5 V from
+theta_0 = -pi/2, phi_0 = 0, at rest) simulated with the paper's parameters,
+seen through a 4096-count encoder with one count of noise on both angles; the
+fit starts 30 % off. The parameters the data determine must come back to
+within a few percent, and every one that does not must be flagged by the
+sensitivity analysis. The fast version fits a subset on 4 s runs with two
+rounds per stage; the slow one is the paper's whole identification (14
+parameters, 60 s, 800/200 iterations, K = 20).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from model.errors import RigError
+from model.params import paper_params
+from pipeline.fit_config import paper_fit_config
+from pipeline.identify import checkpoint_paths, identify, prepare_run
+from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
+
+DETERMINED_RTOL = 0.02   # "within a few percent"
+FLAG_BEYOND = 0.05       # an error larger than this must be flagged
+
+
+def config_fitting(names, first_s, **restart):
+    """The paper's config with only ``names`` fitted (the rest held) and a first stage of first_s seconds."""
+    base = paper_fit_config()
+    fitted = tuple(f for f in base.fitted if f.name in names)
+    held = base.held + tuple(f.name for f in base.fitted if f.name not in names)
+    stages = (replace(base.stages[0], duration_s=first_s), base.stages[1])
+    return replace(base, fitted=fitted, held=held, stages=stages).with_restart(**restart)
+
+
+def runs_of(recordings, cfg):
+    return [prepare_run(r, cfg, source=f"run{u}.h5") for r, u in zip(recordings, PAPER_U0_V)]
+
+
+def check_recovery(result, truth):
+    """Determined parameters within DETERMINED_RTOL; every error beyond FLAG_BEYOND flagged. Returns the errors."""
+    errors = {n: result.values[k] / getattr(truth, n) - 1 for k, n in enumerate(result.names)}
+    flagged = set(result.undetermined)
+    for name, err in errors.items():
+        if name not in flagged:
+            assert abs(err) < DETERMINED_RTOL, f"{name} is called determined but is off by {err:+.2%}"
+        if abs(err) > FLAG_BEYOND:
+            assert name in flagged, f"{name} is off by {err:+.2%} and not flagged"
+    return errors
+
+
+def test_fast_recovery_of_a_subset_flags_the_rod_inertia():
+    truth = paper_params()
+    names = ["K_M", "C_O", "I_O", "I_b", "r", "c_B"]
+    cfg = config_fitting(names, 2.0, n_rounds=2, maxiter_full=300, maxiter_boot=80)
+    runs = runs_of(paper_runs(4.0), cfg)
+    result = identify(runs, off_by(truth, names, 0.3, seed=1), cfg)
+    check_recovery(result, truth)
+    # I_b (2.4e-6 kg m^2) enters through (a/b)^2 G^2 I_b next to I_O = 5e-3 kg m^2: invisible
+    assert result.undetermined == ("I_b",)
+    assert len(result.stages) == 2 and all(len(s.restart.rounds) == 2 for s in result.stages)
+    assert result.stages[1].history[0].tolist() == [0, 1, 2]
+    sens = result.sensitivity
+    assert sens.singular_values[-1] < 1e-3 * sens.singular_values[0]
+    weak = sens.weak_directions()
+    assert weak and weak[0][1][0][0] == "I_b"
+    assert np.isfinite(result.spread).all()
+    assert result.params.K_M == result.values[0]
+    assert result.f < 2 * result.stages[1].restart.f_step0  # the whole-run fit did not get worse
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """Three 2 s runs and a fit of three parameters with few iterations: the bookkeeping, not the accuracy."""
+    cfg = config_fitting(["K_M", "C_O", "r"], 1.0, n_rounds=2, maxiter_full=25, maxiter_boot=10)
+    runs = runs_of(paper_runs(2.0), cfg)
+    return cfg, runs, off_by(paper_params(), cfg.names, 0.1)
+
+
+def same(a, b):
+    np.testing.assert_array_equal(a.values, b.values)
+    for sa, sb in zip(a.stages, b.stages):
+        for ha, hb in zip(sa.history, sb.history):
+            np.testing.assert_array_equal(ha, hb)
+
+
+def test_a_stopped_fit_resumes_to_the_same_result(tmp_path, tiny):
+    cfg, runs, init = tiny
+    whole = identify(runs, init, cfg, checkpoint=tmp_path / "a")
+    assert all(p.exists() for p in checkpoint_paths(tmp_path / "a", cfg))
+
+    def stop_in_stage_2(p):
+        if p.stage == 2 and p.progress.round == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        identify(runs, init, cfg, checkpoint=tmp_path / "b", progress=stop_in_stage_2)
+    seen = []
+    resumed = identify(runs, init, cfg, checkpoint=tmp_path / "b", resume=True, progress=seen.append)
+    same(whole, resumed)
+    # stage 1 was complete and stage 2 had step 0 and round 1: only round 2 is computed again
+    assert resumed.stages[0].stats.calls == 0
+    assert [(p.stage, p.progress.round) for p in seen] == [(2, 2)]
+    # a checkpoint is not overwritten by accident, nor resumed for other data
+    with pytest.raises(RigError, match="resume it, or start over"):
+        identify(runs, init, cfg, checkpoint=tmp_path / "b")
+    other = runs_of(paper_runs(2.0, seed=5), cfg)
+    with pytest.raises(RigError, match="other data") as err:
+        identify(other, init, cfg, checkpoint=tmp_path / "b", resume=True)
+    assert err.value.field == "fingerprint"
+    doc = json.loads(checkpoint_paths(tmp_path / "b", cfg)[1].read_text())
+    assert len(doc["rounds"]) == 2
+
+
+def test_a_fixed_seed_gives_the_same_fit_and_another_seed_other_resamples(tiny):
+    cfg, runs, init = tiny
+    a = identify(runs, init, cfg)
+    b = identify(runs, init, cfg)
+    same(a, b)
+    c = identify(runs, init, cfg.with_restart(seed=1))
+    mult = lambda r: [rd.multiplicities for s in r.stages for rd in s.restart.rounds]  # noqa: E731
+    assert mult(a) == mult(b) != mult(c)
+
+
+@pytest.mark.slow
+def test_the_paper_identification_recovers_what_the_data_determine(capsys):
+    """Sect. 3 in full: 14 parameters, 60 s runs, two stages of 800/200 iterations and K = 20 rounds."""
+    truth = paper_params()
+    cfg = paper_fit_config()
+    runs = runs_of(paper_runs(60.0), cfg)
+    t0 = time.perf_counter()
+    result = identify(runs, off_by(truth, cfg.names, 0.3, seed=1), cfg)
+    seconds = time.perf_counter() - t0
+    errors = check_recovery(result, truth)
+    with capsys.disabled():
+        print(f"\nwhole identification: {seconds:.0f} s; F_O = {result.f:.4g}")
+        for k, name in enumerate(result.names):
+            print(f"  {name:6s} error {errors[name]:+8.3%}  std.err. {result.sensitivity.rse[k]:8.3%}  "
+                  f"bootstrap {result.spread_rel[k]:7.3%}  {'not determined' if name in result.undetermined else ''}")
+    assert "I_b" in result.undetermined
