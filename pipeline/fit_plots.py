@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from matplotlib.ticker import MaxNLocator
 
 from pipeline.chaos import wrap_angle
 from pipeline.plots import _new_figure, _save
@@ -78,6 +79,7 @@ def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.nda
         shown = np.where(np.isfinite(f), f, np.nan)
         ax.semilogy(k, shown, "o", ms=4, color="tab:blue", label=r"$F_O(\mathbf{p}_k)$ (step 2; k = 0: step 0)")
         ax.semilogy(k, best, drawstyle="steps-post", color="tab:orange", lw=1.0, label="best so far")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("bootstrap restart k")
         ax.set_ylabel(r"$F_O$")
         ax.set_title(f"({chr(ord('a') + i)}) {name}", fontsize="small")

@@ -156,7 +156,8 @@ def prepare_run(rec: Recording, config: FitConfig, source: str = "") -> Run:
       rest: theta and phi of sample 0, both speeds 0 (all of the paper's runs
       start from rest).
     - The filter of both the recording and its simulation starts settled at the
-      initial crank speed (0 at rest).
+      initial crank speed (0 at rest), and the angle grid starts at the initial
+      crank angle (theta_0 of Eq. 8).
     """
     meta = rec.meta
     notes = []
@@ -185,8 +186,11 @@ def prepare_run(rec: Recording, config: FitConfig, source: str = "") -> Run:
         irule = "first sample, at rest"
     if meta.status != "complete":
         notes.append(f"recording status is {meta.status!r}: the fit uses the {len(rec)} samples it has")
+    # theta_0 of Eq. 8 is the initial crank angle: the known one (meta.initial) rather than the first
+    # encoder reading, which is off by up to a count of quantisation and noise
     series = angle_series(rec.time_s, rec.theta_rad, rec.phi_rad, T_f_s=config.T_f_s, step_rad=config.step_rad,
-                          rate_hz=meta.sample_rate_hz, omega0_rad_s=initial[2], source=source or None)
+                          rate_hz=meta.sample_rate_hz, omega0_rad_s=initial[2], theta0_rad=initial[0],
+                          source=source or None)
     return Run(source=source, recording=rec, profile=profile, profile_rule=rule, initial=initial,
                initial_rule=irule, t0_s=float(rec.time_s[0]), rate_hz=meta.sample_rate_hz, series=series,
                notes=tuple(notes))

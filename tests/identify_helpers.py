@@ -21,7 +21,11 @@ def paper_runs(duration_s: float, *, counts: int | None = COUNTS_PER_REV, noise_
 
     With ``counts``: Gaussian noise of ``noise_counts`` encoder steps added to
     both angles (vibration, play, an encoder's edge jitter), then quantised like
-    an incremental encoder (floor to a count). Without: the exact simulation.
+    an incremental encoder (to the count), read as the middle of the count:
+    angle = (count + 1/2) * step, which is unbiased. (Reading it as
+    count * step would shift phi by half a count, 0.77 mrad, which the
+    paper's model cannot represent and which biases the fit: docs/identify.md.)
+    Without ``counts``: the exact simulation.
     """
     p = paper_params() if params is None else params
     rng = np.random.default_rng(seed)
@@ -34,7 +38,7 @@ def paper_runs(duration_s: float, *, counts: int | None = COUNTS_PER_REV, noise_
         step = 2 * math.pi / counts
         ct = np.floor((rec.theta_rad + rng.normal(0.0, noise_counts * step, len(rec))) / step).astype(np.int64)
         cp = np.floor((rec.phi_rad + rng.normal(0.0, noise_counts * step, len(rec))) / step).astype(np.int64)
-        out.append(Recording(rec.time_s, ct * step, cp * step, rec.voltage_V,
+        out.append(Recording(rec.time_s, (ct + 0.5) * step, (cp + 0.5) * step, rec.voltage_V,
                              replace(rec.meta, encoder=EncoderResolution(counts, counts)),
                              theta_counts=ct, phi_counts=cp))
     return out
