@@ -33,7 +33,7 @@ import numpy as np
 from scipy import signal, stats
 
 from model.errors import RigError
-from model.integrate import simulate
+from model.integrate import simulate_batch
 from model.params import Params, write_text_atomic
 from pipeline.chaos import subsample, wrap_angle, zero_one_test
 from pipeline.fit_config import FitConfig
@@ -87,7 +87,7 @@ class Comparison:
     short_s: float
     rms_phi_short_rad: float      # the same over the first short_s seconds
     rms_omega_short_rad_s: float
-    horizon_s: float              # first time |phi residual| exceeds half the recorded phi's RMS amplitude (inf: never)
+    horizon_s: float              # first time |phi residual| exceeds half the recorded phi's RMS swing (inf: never)
     predictability_s: float       # the same for two simulations one encoder count apart in phi_0 (inf: never)
     chaotic: bool                 # by the rule of the module docstring: predictability_s within the run
     spectral_distance_db: float   # RMS of 10 log10(PSD_sim / PSD_rec) up to SPECTRUM_BAND_HZ
@@ -189,11 +189,14 @@ def compare(run: Run, params: Params, config: FitConfig, *, transient_s: float =
     time after it, s. rtol: the simulation's tolerances.
     """
     rec = run.recording
-    res = simulate(**run.job(params, (run.t0_s, run.end_s), rtol=rtol, atol=rtol))
-    if not res.success:
-        raise RigError(f"the simulation {res.message} at t = {res.t_final:.3f} s", field="params")
     enc = rec.meta.encoder
     resolution = 0.0 if enc is None else 2 * math.pi / enc.phi_counts_per_rev
+    # the simulation, and its twin with phi_0 one encoder count (or 1 mrad) larger, on two cores
+    theta0, phi0, thd0, phd0 = run.y0(params)
+    job = run.job(params, (run.t0_s, run.end_s), rtol=rtol, atol=rtol)
+    res, twin = simulate_batch([job, dict(job, y0=(theta0, phi0 + (resolution or 1e-3), thd0, phd0))])
+    if not res.success:
+        raise RigError(f"the simulation {res.message} at t = {res.t_final:.3f} s", field="params")
     k_step = K_STEP_PERIODS * 2 * math.pi / max(abs(_speed_after(rec.time_s, rec.theta_rad, transient_s)), 1e-9)
     r = _side(rec.time_s, rec.theta_rad, rec.phi_rad, run, config, None, transient_s, k_step, resolution, seed)
     s = _side(res.t, res.theta, res.phi, run, config, r.series, transient_s, k_step, 0.0, seed)
@@ -201,12 +204,9 @@ def compare(run: Run, params: Params, config: FitConfig, *, transient_s: float =
     dphi = m.phi_rad - e.phi_rad
     dom = m.omega_f_rad_s - e.omega_f_rad_s
     short = e.t_s <= run.t0_s + SHORT_S
-    threshold = 0.5 * float(np.std(e.phi_rad))
+    # "apart": by half the RMS swing of the recorded pendulum about its (circular) mean
+    threshold = 0.5 * _circ_std(e.phi_rad)
     horizon = _first_time(e, np.abs(dphi) > threshold, run.t0_s)
-    # the twin: phi_0 one encoder count (or 1 mrad) off
-    theta0, phi0, thd0, phd0 = run.y0(params)
-    twin = simulate(**run.job(params, (run.t0_s, run.end_s), rtol=rtol, atol=rtol,
-                              y0=(theta0, phi0 + (resolution or 1e-3), thd0, phd0)))
     if twin.success:
         tw = angle_series(twin.t, twin.theta, twin.phi, T_f_s=config.T_f_s, step_rad=config.step_rad,
                           rate_hz=run.rate_hz, omega0_rad_s=run.initial[2], direction=e.direction,
@@ -236,7 +236,8 @@ def compare(run: Run, params: Params, config: FitConfig, *, transient_s: float =
         F_O=run_integral(m, e, config.w_phi, config.w_omega) / e.length_rad,
         rms_phi_rad=float(np.sqrt(np.mean(dphi ** 2))), rms_omega_rad_s=float(np.sqrt(np.mean(dom ** 2))),
         short_s=SHORT_S, rms_phi_short_rad=float(np.sqrt(np.mean(dphi[short] ** 2))),
-        rms_omega_short_rad_s=float(np.sqrt(np.mean(dom[short] ** 2))), horizon_s=horizon, predictability_s=predictability, chaotic=chaotic,
+        rms_omega_short_rad_s=float(np.sqrt(np.mean(dom[short] ** 2))), horizon_s=horizon,
+        predictability_s=predictability, chaotic=chaotic,
         spectral_distance_db=float(np.sqrt(np.mean(ratio ** 2))) if ratio.size else math.nan,
         sections_ks_phi=ks_phi, sections_ks_phi_dot=ks_dot, notes=tuple(notes))
 

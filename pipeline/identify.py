@@ -707,13 +707,19 @@ def identify(runs: Sequence[Run], init: Params, config: FitConfig, *, checkpoint
         if x is None:
             x = objective.x0
             _check_start(objective, x)
+        heard = []
         callback = None
         if progress is not None:
             def callback(p, si=si, stage=stage):
+                heard.append(p)
                 progress(FitProgress(si + 1, len(config.stages), stage.name, p))
         res = bootstrap_restart(objective, x, len(runs), stage.restart, bounds=objective.bounds,
                                 checkpoint=paths[si], resume=resume, force=force, callback=callback,
                                 fingerprint=objective.fingerprint())
+        if progress is not None and not heard:  # a stage read back whole from its checkpoint
+            done = res.seconds_step0 + sum(r.seconds for r in res.rounds)
+            progress(FitProgress(si + 1, len(config.stages), stage.name,
+                                 Progress(len(res.rounds), stage.restart.n_rounds, res.f, done, 0.0)))
         x = res.x
         stages.append(StageResult(stage, res, objective.params_at(x), objective.values_at(x), objective.stats))
     last = stages[-1]

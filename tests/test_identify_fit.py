@@ -104,7 +104,8 @@ def test_a_stopped_fit_resumes_to_the_same_result(tmp_path, tiny):
     same(whole, resumed)
     # stage 1 was complete and stage 2 had step 0 and round 1: only round 2 is computed again
     assert resumed.stages[0].stats.calls == 0
-    assert [(p.stage, p.progress.round) for p in seen] == [(2, 2)]
+    assert [(p.stage, p.progress.round) for p in seen] == [(1, 2), (2, 2)]
+    assert seen[0].progress.f_best == whole.stages[0].restart.f
     # a checkpoint is not overwritten by accident, nor resumed for other data
     with pytest.raises(RigError, match="resume it, or start over"):
         identify(runs, init, cfg, checkpoint=tmp_path / "b")
