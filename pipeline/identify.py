@@ -482,7 +482,8 @@ class Sensitivity:
     block's variance inflated by its integrated autocorrelation time ``tau``
     (grid points), i.e. counting N/tau independent residuals instead of N
     (docs/identify.md). ``rse`` is a parameter's standard error relative to
-    its value; it is "not determined" when 1.96 rse > ``rse_limit``.
+    its value; it is "not determined" when 1.96 se_scaled > ``rse_limit``
+    (se_scaled = rse for a log-scaled parameter).
     """
 
     names: tuple[str, ...]
@@ -503,8 +504,14 @@ class Sensitivity:
 
     @property
     def undetermined(self) -> tuple[str, ...]:
-        """Parameters whose 95 % confidence half-width exceeds rse_limit of their value."""
-        return tuple(n for n, r in zip(self.names, self.rse) if not 1.96 * r <= self.rse_limit)
+        """Parameters whose 95 % confidence half-width exceeds rse_limit of their scale.
+
+        The scale is the value for a log-scaled parameter (se_scaled is then the
+        relative standard error) and the typical size for a linear one, whose
+        value may be 0 (an encoder offset of a fraction of a count is known
+        well in rad even if not relative to itself).
+        """
+        return tuple(n for n, r in zip(self.names, self.se_scaled) if not 1.96 * r <= self.rse_limit)
 
     def weak_directions(self, top: int = 3) -> list[tuple[float, list[tuple[str, float]]]]:
         """Directions of x the data do not fix to within rse_limit: (se along it, [(name, component)])."""

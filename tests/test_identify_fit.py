@@ -143,3 +143,23 @@ def test_the_paper_identification_recovers_what_the_data_determine(capsys):
             print(f"  {name:6s} error {errors[name]:+8.3%}  std.err. {result.sensitivity.rse[k]:8.3%}  "
                   f"bootstrap {result.spread_rel[k]:7.3%}  {'not determined' if name in result.undetermined else ''}")
     assert "I_b" in result.undetermined
+
+
+def test_an_encoder_read_at_the_edge_of_its_counts_is_fitted_as_the_phi_offset_effect():
+    """Counts read as count * step: phi is half a count low; the phi-offset effect, fitted, finds it."""
+    import math
+
+    from pipeline.recording import Recording
+
+    half = 0.5 * 2 * math.pi / 4096
+    recs = [Recording(r.time_s, r.theta_rad - half, r.phi_rad - half, r.voltage_V, r.meta, r.theta_counts,
+                      r.phi_counts) for r in paper_runs(3.0)]
+    cfg = config_fitting(["K_M", "r"], 1.5, n_rounds=1, maxiter_full=150, maxiter_boot=40)
+    cfg = cfg.with_effect("phi-offset")
+    assert cfg.names[-1] == "effects.phi-offset.delta_phi"
+    result = identify(runs_of(recs, cfg), off_by(paper_params(), ["K_M", "r"], 0.2), cfg)
+    delta = result.params.effects["phi-offset"]["delta_phi"]
+    se = result.sensitivity.se[-1]
+    assert abs(delta + half) < max(3 * se, 0.1 * half)
+    assert result.undetermined == ()   # 0.77 mrad known to ~0.06 mrad: determined on its 0.03 rad scale
+    assert abs(result.params.K_M / paper_params().K_M - 1) < 0.01
