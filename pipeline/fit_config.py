@@ -155,6 +155,7 @@ class FitConfig:
     sens_rtol: float = 1e-10         # integrator tolerances of the sensitivity analysis
     sens_step: float = 1e-3          # finite-difference step in the scaled space
     rse_limit: float = 0.1           # a parameter is "not determined" if its 95 % interval exceeds +-this, relative
+    polish_evaluations: int = 50     # residual evaluations of the least-squares polish after the last stage (0: off)
     source: str = field(default="", compare=False)  # the file it came from, for messages
 
     @property
@@ -223,7 +224,7 @@ def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
     def bad(key, reason):
         raise RigError(reason, path=path, field=key)
 
-    _known(data, {"params", "objective", "simulation", "restart", "stage", "sensitivity"}, "", bad)
+    _known(data, {"params", "objective", "simulation", "restart", "stage", "sensitivity", "polish"}, "", bad)
     params = _table(data, "params", bad, required=True)
     _known(params, {"held", "fitted"}, "params.", bad)
     held = params.get("held", [])
@@ -289,6 +290,11 @@ def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
     _known(sim, {"rtol", "atol", "margin", "max_steps_per_s"}, "simulation.", bad)
     sens = _table(data, "sensitivity", bad)
     _known(sens, {"rtol", "step", "rse_limit"}, "sensitivity.", bad)
+    pol = _table(data, "polish", bad)
+    _known(pol, {"max_evaluations"}, "polish.", bad)
+    polish_n = pol.get("max_evaluations", 50)
+    if isinstance(polish_n, bool) or not isinstance(polish_n, int) or polish_n < 0:
+        bad("polish.max_evaluations", f"must be a non-negative integer, got {polish_n!r}")
     restart = _table(data, "restart", bad)
     base_restart = _restart(restart, RestartSettings(), "restart.", bad)
 
@@ -325,7 +331,7 @@ def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
         rtol=pos(sim, "rtol", "simulation.", 1e-8), atol=pos(sim, "atol", "simulation.", 1e-8), margin=margin,
         max_steps_per_s=pos(sim, "max_steps_per_s", "simulation.", 5000.0),
         sens_rtol=pos(sens, "rtol", "sensitivity.", 1e-10), sens_step=pos(sens, "step", "sensitivity.", 1e-3),
-        rse_limit=pos(sens, "rse_limit", "sensitivity.", 0.1), source=src)
+        rse_limit=pos(sens, "rse_limit", "sensitivity.", 0.1), polish_evaluations=polish_n, source=src)
 
 
 def _flatten_fitted(table: Mapping):

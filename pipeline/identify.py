@@ -630,6 +630,83 @@ def sensitivity(objective: Objective, x, rse_limit: float | None = None) -> Sens
 
 
 # ---------------------------------------------------------------------------
+# polishing: Gauss-Newton on the residual after the paper's search
+
+
+@dataclass(frozen=True, eq=False)
+class Polish:
+    """The trust-region least-squares polish after the last stage (not in the paper, docs/identify.md)."""
+
+    x_start: np.ndarray
+    f_start: float          # F_O where the paper's search ended (the polish's tolerance)
+    x: np.ndarray
+    f: float                # F_O after the polish
+    accepted: bool          # the polish lowered F_O (else the search's result stands)
+    iterations: int         # Jacobians computed
+    evaluations: int        # residual vectors computed
+    seconds: float
+    message: str
+
+
+_FAILED_RESIDUAL = 1e3  # stands for a residual where a simulation failed: the trust region steps back
+
+
+def polish(objective: Objective, x, max_iterations: int) -> Polish:
+    """Minimise |r(x)|^2 = F_O from x by scipy's trust-region least squares (bounded, central-difference J).
+
+    Nelder-Mead in 14 dimensions stops short of the minimum along weakly
+    influential directions (dry frictions, smoothing slopes) within its
+    iteration budget; near a least-squares minimum Gauss-Newton converges in a
+    few steps. Each Jacobian is one batch of 2n residual vectors on all cores.
+    Use an objective with the sensitivity tolerance (finite differences need a
+    smooth residual).
+    """
+    from scipy.optimize import least_squares
+
+    t_start = time.perf_counter()
+    x = np.asarray(x, dtype=float)
+    lo, hi = objective.bounds
+    h = objective.config.sens_step
+    n_res = [0]
+
+    def fun(z):
+        n_res[0] += 1
+        (r,) = objective.residual_vectors([z])
+        return r if r is not None else np.full(sum(s.stop - s.start for _, _, s in objective.residual_layout()),
+                                               _FAILED_RESIDUAL)
+
+    def jac(z):
+        n = z.size
+        pts = []
+        steps = np.empty(n)
+        for k in range(n):
+            up, down = z.copy(), z.copy()
+            up[k] = min(z[k] + h, hi[k])
+            down[k] = max(z[k] - h, lo[k])
+            steps[k] = up[k] - down[k]
+            pts += [up, down]
+        vecs = objective.residual_vectors(pts)
+        n_res[0] += len(pts)
+        if any(v is None for v in vecs):
+            raise RigError("a simulation fails next to the polished point; keep the search's result", field="params")
+        return np.column_stack([(vecs[2 * k] - vecs[2 * k + 1]) / steps[k] for k in range(n)])
+
+    f_start = objective(x)
+    try:
+        inside = np.clip(x, np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf))
+        res = least_squares(fun, inside, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+                            max_nfev=max(1, int(max_iterations)), ftol=1e-10, xtol=1e-10, gtol=1e-12)
+        x_new, message, njev = np.asarray(res.x, float), str(res.message), int(res.njev or 0)
+    except RigError as exc:
+        x_new, message, njev = x, exc.reason, 0
+    f_new = objective(x_new)
+    accepted = bool(f_new < f_start)
+    return Polish(x_start=x, f_start=float(f_start), x=x_new if accepted else x, f=float(min(f_new, f_start)),
+                  accepted=accepted, iterations=njev, evaluations=n_res[0], seconds=time.perf_counter() - t_start,
+                  message=message)
+
+
+# ---------------------------------------------------------------------------
 # the fit
 
 
@@ -664,7 +741,7 @@ class IdentifyResult:
     """The outcome of :func:`identify`."""
 
     params: Params                # the fitted parameter set (save with model.params.save_params)
-    f: float                      # F_O of the last stage at the fit
+    f: float                      # F_O at the fit: whole runs, sensitivity tolerance
     names: tuple[str, ...]        # the fitted parameters
     initial: np.ndarray           # their start values, SI
     values: np.ndarray            # their fitted values, SI
@@ -672,6 +749,7 @@ class IdentifyResult:
     spread: np.ndarray            # bootstrap spread of each parameter (std over rounds of p*_k), SI
     spread_rel: np.ndarray        # the same relative to the value
     sensitivity: Sensitivity
+    polish: Polish | None         # the least-squares polish after the last stage (None: switched off)
     sources: tuple[str, ...]
     seconds: float                # wall time of this call, s
     config: FitConfig = field(repr=False)
@@ -694,8 +772,10 @@ def identify(runs: Sequence[Run], init: Params, config: FitConfig, *, checkpoint
 
     Each stage of ``config`` (the paper's: the first 5 s, then the whole
     runs) is a Nelder-Mead with bootstrap restarting, started where the
-    previous stage ended, in one scaled space around ``init``. Then the
-    sensitivity at the result (whole runs, tight tolerance).
+    previous stage ended, in one scaled space around ``init``. Then, unless
+    ``config.polish_evaluations`` is 0, a least-squares polish from there
+    (:func:`polish`, not in the paper), and the sensitivity at the result
+    (whole runs, tight tolerance).
 
     checkpoint: a path prefix; stage i writes ``<prefix>.stage<i>.json``
     after every round. ``resume=True`` continues from them (they must belong
@@ -731,13 +811,17 @@ def identify(runs: Sequence[Run], init: Params, config: FitConfig, *, checkpoint
         stages.append(StageResult(stage, res, objective.params_at(x), objective.values_at(x), objective.stats))
     last = stages[-1]
     sens_obj = Objective(runs, config, init, None, rtol=config.sens_rtol, atol=config.sens_rtol, workers=workers)
+    polished = None
+    if config.polish_evaluations > 0:
+        polished = polish(sens_obj, x, config.polish_evaluations)
+        x = polished.x
     sens = sensitivity(sens_obj, x)
     spread, spread_rel = _bootstrap_spread(objective, last.restart)
-    return IdentifyResult(params=last.params, f=last.restart.f, names=config.names,
-                          initial=objective.values_at(objective.x0), values=last.values, stages=tuple(stages),
-                          spread=spread, spread_rel=spread_rel, sensitivity=sens,
-                          sources=tuple(r.source for r in runs), seconds=time.perf_counter() - t_start,
-                          config=config)
+    return IdentifyResult(params=objective.params_at(x), f=sens.f, names=config.names,
+                          initial=objective.values_at(objective.x0), values=objective.values_at(x),
+                          stages=tuple(stages), spread=spread, spread_rel=spread_rel, sensitivity=sens,
+                          polish=polished, sources=tuple(r.source for r in runs),
+                          seconds=time.perf_counter() - t_start, config=config)
 
 
 def _check_start(objective: Objective, x) -> None:
@@ -787,8 +871,13 @@ def result_summary(result: IdentifyResult) -> dict:
                            f_best=best.tolist(), accepted=[r.accepted for r in s.restart.rounds],
                            multiplicities=[list(r.multiplicities) for r in s.restart.rounds],
                            nfev=s.restart.nfev, seconds=s.stats.total_s, stats=asdict(s.stats)))
+    pol = result.polish
+    polish_doc = None if pol is None else dict(f_start=pol.f_start, f=pol.f, accepted=pol.accepted,
+                                               iterations=pol.iterations, evaluations=pol.evaluations,
+                                               seconds=pol.seconds, message=pol.message)
     return dict(
         sources=list(result.sources), f=result.f, seconds=result.seconds, parameters=params, stages=stages,
+        polish=polish_doc,
         sensitivity=dict(f=sens.f, singular_values=sens.singular_values.tolist(), tau=sens.tau.tolist(),
                          n_residuals=sens.n_residuals, n_effective=sens.n_effective, rse_limit=sens.rse_limit,
                          undetermined=list(sens.undetermined),

@@ -170,6 +170,10 @@ def identify_cmd(
         flag = "  not determined" if name in sens.undetermined else ""
         typer.echo(f"{name:<24} {result.initial[k]:>11.4g} {result.values[k]:>11.4g} "
                    f"{result.spread_rel[k]:>9.2%} {sens.rse[k]:>9.2%}{flag}")
+    if result.polish is not None:
+        pol = result.polish
+        typer.echo(f"least-squares polish: F_O {pol.f_start:.6g} -> {pol.f:.6g} "
+                   f"({'kept' if pol.accepted else 'not kept'}; {pol.iterations} Jacobians, {_duration(pol.seconds)})")
     typer.echo(f"F_O = {result.f:.6g}; singular values of the Jacobian: "
                + ", ".join(f"{v:.3g}" for v in sens.singular_values))
     if sens.undetermined:

@@ -16,7 +16,8 @@ COUNTS_PER_REV = 4096              # a realistic incremental encoder (1.5 mrad p
 
 
 def paper_runs(duration_s: float, *, counts: int | None = COUNTS_PER_REV, noise_counts: float = 1.0,
-               seed: int = 0, params: Params | None = None, u0_V=PAPER_U0_V) -> list[Recording]:
+               theta_noise_counts: float | None = None, seed: int = 0, params: Params | None = None,
+               u0_V=PAPER_U0_V) -> list[Recording]:
     """The paper's runs simulated with ``params`` (default the paper's) as recordings.
 
     With ``counts``: Gaussian noise of ``noise_counts`` encoder steps added to
@@ -25,6 +26,7 @@ def paper_runs(duration_s: float, *, counts: int | None = COUNTS_PER_REV, noise_
     angle = (count + 1/2) * step, which is unbiased. (Reading it as
     count * step would shift phi by half a count, 0.77 mrad, which the
     paper's model cannot represent and which biases the fit: docs/identify.md.)
+    ``theta_noise_counts`` (default: the same as phi's) sets the crank's noise apart.
     Without ``counts``: the exact simulation.
     """
     p = paper_params() if params is None else params
@@ -36,7 +38,8 @@ def paper_runs(duration_s: float, *, counts: int | None = COUNTS_PER_REV, noise_
             out.append(rec)
             continue
         step = 2 * math.pi / counts
-        ct = np.floor((rec.theta_rad + rng.normal(0.0, noise_counts * step, len(rec))) / step).astype(np.int64)
+        th_noise = noise_counts if theta_noise_counts is None else theta_noise_counts
+        ct = np.floor((rec.theta_rad + rng.normal(0.0, th_noise * step, len(rec))) / step).astype(np.int64)
         cp = np.floor((rec.phi_rad + rng.normal(0.0, noise_counts * step, len(rec))) / step).astype(np.int64)
         out.append(Recording(rec.time_s, (ct + 0.5) * step, (cp + 0.5) * step, rec.voltage_V,
                              replace(rec.meta, encoder=EncoderResolution(counts, counts)),

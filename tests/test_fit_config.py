@@ -133,7 +133,7 @@ def test_effect_parameters_in_toml_both_spellings(tmp_path):
 def test_the_shipped_file_parses_as_plain_toml_with_units_in_comments():
     text = paper_text()
     data = tomllib.loads(text)
-    assert set(data) == {"params", "objective", "simulation", "restart", "stage", "sensitivity"}
+    assert set(data) == {"params", "objective", "simulation", "restart", "stage", "polish", "sensitivity"}
     for line in text.splitlines():
         if "=" in line and not line.lstrip().startswith(("#", "held", "name")) and "[" not in line.split("=")[0]:
             assert "#" in line, f"no unit/comment on: {line}"

@@ -18,7 +18,7 @@ from model.integrate import PAPER_Y0, simulate
 from model.params import paper_params
 from model.voltage import VoltageProfile
 from pipeline.fit_config import FittedParam, paper_fit_config, with_values
-from pipeline.identify import (Objective, identify, integrated_autocorrelation, parse_profile, prepare_run,
+from pipeline.identify import (Objective, identify, integrated_autocorrelation, parse_profile, polish, prepare_run,
                                profile_from_samples, residual_covariance)
 from pipeline.recording import export_csv, import_csv
 from pipeline.signals import angle_series
@@ -229,3 +229,21 @@ def test_white_noise_gives_the_textbook_covariance_and_a_flat_direction_is_infin
     J[:, 2] = 0.0   # a parameter the residual does not feel
     cov, svals, V, dir_se, _, _ = residual_covariance(J, r, [slice(0, 4000)])
     assert math.isinf(cov[2, 2]) and np.isfinite(cov[0, 0]) and math.isinf(dir_se[-1])
+
+
+def test_the_polish_walks_back_to_the_parameters_of_an_exact_recording(exact_runs):
+    """From 3 % off in six parameters, trust-region least squares on exact data finds the truth."""
+    truth = paper_params()
+    obj = Objective(exact_runs, CFG, truth, None, rtol=1e-10, atol=1e-10)
+    start = with_values(truth, ["K_M", "C_O", "I_O", "r", "c_B", "M_O"],
+                        [truth.K_M * 1.03, truth.C_O * 0.97, truth.I_O * 1.03, truth.r * 0.97, truth.c_B * 1.03,
+                         truth.M_O * 0.97])
+    result = polish(obj, obj.scaled(start), 30)
+    assert result.accepted and result.f < 1e-3 * result.f_start
+    values = obj.values_at(result.x)
+    for name in ("K_M", "C_O", "I_O", "r"):
+        k = CFG.names.index(name)
+        assert values[k] == pytest.approx(getattr(truth, name), rel=1e-3), name
+    # it never makes things worse: at the truth it keeps the start
+    again = polish(obj, obj.x0, 3)
+    assert again.f <= again.f_start
