@@ -99,7 +99,10 @@ def main():
         print(f"  {s.stage.name:12s} {st.total_s:6.0f} s: {st.calls} F_O, {st.simulations} simulations "
               f"({st.cache_hits} runs from the cache, {st.extensions} continued), simulate {st.simulate_s:.0f} s, "
               f"signals {st.signals_s:.0f} s, rest {st.total_s - st.simulate_s - st.signals_s:.0f} s")
-    print(f"  sensitivity and the rest {total - sum(s.stats.total_s for s in result.stages):.0f} s")
+    pol = result.polish
+    print(f"  least-squares polish {pol.seconds:.0f} s ({pol.iterations} Jacobians, {pol.evaluations} residual "
+          f"vectors; F_O {pol.f_start:.5g} -> {pol.f:.5g}: {pol.message}); sensitivity and the rest "
+          f"{total - pol.seconds - sum(s.stats.total_s for s in result.stages):.0f} s")
     print(f"  F_O = {result.f:.4g}; largest error of a determined parameter: "
           + max((f"{abs(v / getattr(truth, n) - 1):.2%} ({n})" for n, v in zip(result.names, result.values)
                  if n not in result.undetermined), key=lambda s: float(s.split('%')[0])))

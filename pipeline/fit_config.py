@@ -155,7 +155,7 @@ class FitConfig:
     sens_rtol: float = 1e-10         # integrator tolerances of the sensitivity analysis
     sens_step: float = 1e-3          # finite-difference step in the scaled space
     rse_limit: float = 0.1           # a parameter is "not determined" if its 95 % interval exceeds +-this, relative
-    polish_evaluations: int = 50     # residual evaluations of the least-squares polish after the last stage (0: off)
+    polish_evaluations: int = 100    # trial points of the least-squares polish after the last stage (0: off)
     source: str = field(default="", compare=False)  # the file it came from, for messages
 
     @property
@@ -292,7 +292,7 @@ def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
     _known(sens, {"rtol", "step", "rse_limit"}, "sensitivity.", bad)
     pol = _table(data, "polish", bad)
     _known(pol, {"max_evaluations"}, "polish.", bad)
-    polish_n = pol.get("max_evaluations", 50)
+    polish_n = pol.get("max_evaluations", 100)
     if isinstance(polish_n, bool) or not isinstance(polish_n, int) or polish_n < 0:
         bad("polish.max_evaluations", f"must be a non-negative integer, got {polish_n!r}")
     restart = _table(data, "restart", bad)

@@ -651,7 +651,7 @@ class Polish:
 _FAILED_RESIDUAL = 1e3  # stands for a residual where a simulation failed: the trust region steps back
 
 
-def polish(objective: Objective, x, max_iterations: int) -> Polish:
+def polish(objective: Objective, x, max_evaluations: int) -> Polish:
     """Minimise |r(x)|^2 = F_O from x by scipy's trust-region least squares (bounded, central-difference J).
 
     Nelder-Mead in 14 dimensions stops short of the minimum along weakly
@@ -694,8 +694,11 @@ def polish(objective: Objective, x, max_iterations: int) -> Polish:
     f_start = objective(x)
     try:
         inside = np.clip(x, np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf))
-        res = least_squares(fun, inside, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                            max_nfev=max(1, int(max_iterations)), ftol=1e-10, xtol=1e-10, gtol=1e-12)
+        # x_scale="jac": steps measured in units of each parameter's influence, which evens out the
+        # conditioning (the singular values span five decades); ftol and xtol 1e-8: a relative change
+        # of 1e-8 in F_O or in the parameters is far below anything the data can tell
+        res = least_squares(fun, inside, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                            max_nfev=max(1, int(max_evaluations)), ftol=1e-8, xtol=1e-8, gtol=1e-12)
         x_new, message, njev = np.asarray(res.x, float), str(res.message), int(res.njev or 0)
     except RigError as exc:
         x_new, message, njev = x, exc.reason, 0

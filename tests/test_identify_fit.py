@@ -141,7 +141,7 @@ def test_the_paper_identification_recovers_what_the_data_determine(capsys):
         pol = result.polish
         print(f"\nwhole identification: {seconds:.0f} s (stages {[round(s.stats.total_s) for s in result.stages]} s, "
               f"polish {pol.seconds:.0f} s); F_O = {result.f:.5g} (at the truth {f_truth:.5g}; after the "
-              f"paper's search {pol.f_start:.5g})")
+              f"paper's search {pol.f_start:.5g}; polish: {pol.iterations} Jacobians, {pol.message})")
         for k, name in enumerate(result.names):
             err = result.values[k] / getattr(truth, name) - 1
             nm = result.stages[-1].values[k] / getattr(truth, name) - 1
