@@ -635,7 +635,7 @@ def sensitivity(objective: Objective, x, rse_limit: float | None = None) -> Sens
 
 @dataclass(frozen=True, eq=False)
 class Polish:
-    """The trust-region least-squares polish after the last stage (not in the paper, docs/identify.md)."""
+    """The trust-region least-squares polish at the end of a stage (not in the paper, docs/identify.md)."""
 
     x_start: np.ndarray
     f_start: float          # F_O where the paper's search ended (the polish's tolerance)
@@ -729,9 +729,10 @@ class StageResult:
 
     stage: Stage
     restart: RestartResult
-    params: Params
-    values: np.ndarray       # the fitted parameters, SI
+    params: Params           # at the end of the stage (after its polish, if any)
+    values: np.ndarray       # the fitted parameters, SI, at the end of the stage
     stats: EvalStats
+    polish: "Polish | None" = None   # the least-squares polish that ended the stage
 
     @property
     def history(self):
@@ -752,7 +753,7 @@ class IdentifyResult:
     spread: np.ndarray            # bootstrap spread of each parameter (std over rounds of p*_k), SI
     spread_rel: np.ndarray        # the same relative to the value
     sensitivity: Sensitivity
-    polish: Polish | None         # the least-squares polish after the last stage (None: switched off)
+    polish: Polish | None         # the least-squares polish that ended the last stage (None: switched off)
     sources: tuple[str, ...]
     seconds: float                # wall time of this call, s
     config: FitConfig = field(repr=False)
@@ -775,10 +776,10 @@ def identify(runs: Sequence[Run], init: Params, config: FitConfig, *, checkpoint
 
     Each stage of ``config`` (the paper's: the first 5 s, then the whole
     runs) is a Nelder-Mead with bootstrap restarting, started where the
-    previous stage ended, in one scaled space around ``init``. Then, unless
-    ``config.polish_evaluations`` is 0, a least-squares polish from there
-    (:func:`polish`, not in the paper), and the sensitivity at the result
-    (whole runs, tight tolerance).
+    previous stage ended, in one scaled space around ``init``. Unless
+    ``config.polish_evaluations`` is 0, each stage ends with a least-squares
+    polish from where Nelder-Mead stopped (:func:`polish`, not in the
+    paper). Then the sensitivity at the result (whole runs, tight tolerance).
 
     checkpoint: a path prefix; stage i writes ``<prefix>.stage<i>.json``
     after every round. ``resume=True`` continues from them (they must belong
@@ -811,19 +812,23 @@ def identify(runs: Sequence[Run], init: Params, config: FitConfig, *, checkpoint
             progress(FitProgress(si + 1, len(config.stages), stage.name,
                                  Progress(len(res.rounds), stage.restart.n_rounds, res.f, done, 0.0)))
         x = res.x
-        stages.append(StageResult(stage, res, objective.params_at(x), objective.values_at(x), objective.stats))
+        polished = None
+        if config.polish_evaluations > 0:
+            # every stage ends at its least-squares minimum, so the next one starts from there
+            pol_obj = Objective(runs, config, init, stage.duration_s, rtol=config.sens_rtol, atol=config.sens_rtol,
+                                workers=workers)
+            polished = polish(pol_obj, x, config.polish_evaluations)
+            x = polished.x
+        stages.append(StageResult(stage, res, objective.params_at(x), objective.values_at(x), objective.stats,
+                                  polished))
     last = stages[-1]
     sens_obj = Objective(runs, config, init, None, rtol=config.sens_rtol, atol=config.sens_rtol, workers=workers)
-    polished = None
-    if config.polish_evaluations > 0:
-        polished = polish(sens_obj, x, config.polish_evaluations)
-        x = polished.x
     sens = sensitivity(sens_obj, x)
     spread, spread_rel = _bootstrap_spread(objective, last.restart)
     return IdentifyResult(params=objective.params_at(x), f=sens.f, names=config.names,
                           initial=objective.values_at(objective.x0), values=objective.values_at(x),
                           stages=tuple(stages), spread=spread, spread_rel=spread_rel, sensitivity=sens,
-                          polish=polished, sources=tuple(r.source for r in runs),
+                          polish=last.polish, sources=tuple(r.source for r in runs),
                           seconds=time.perf_counter() - t_start, config=config)
 
 

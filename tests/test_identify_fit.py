@@ -128,14 +128,15 @@ def test_a_fixed_seed_gives_the_same_fit_and_another_seed_other_resamples(tiny):
 
 
 @pytest.mark.slow
-def test_the_paper_identification_recovers_what_the_data_determine(capsys):
+def test_the_paper_identification_recovers_what_the_data_determine(capsys, tmp_path):
     """Sect. 3 in full: 14 parameters, 60 s runs, two stages of 800/200 iterations and K = 20 rounds."""
     truth = paper_params()
     cfg = paper_fit_config()
     runs = runs_of(paper_runs(60.0), cfg)
     t0 = time.perf_counter()
-    result = identify(runs, off_by(truth, cfg.names, 0.3, seed=1), cfg)
+    result = identify(runs, off_by(truth, cfg.names, 0.3, seed=1), cfg, checkpoint=tmp_path / "fit")
     seconds = time.perf_counter() - t0
+    np.save(tmp_path / "x.npy", Objective(runs, cfg, off_by(truth, cfg.names, 0.3, seed=1), None).scaled(result.params))
     f_truth = Objective(runs, cfg, truth, None, rtol=cfg.sens_rtol, atol=cfg.sens_rtol)(np.zeros(len(cfg.names)))
     with capsys.disabled():
         pol = result.polish
@@ -144,7 +145,9 @@ def test_the_paper_identification_recovers_what_the_data_determine(capsys):
               f"paper's search {pol.f_start:.5g}; polish: {pol.iterations} Jacobians, {pol.message})")
         for k, name in enumerate(result.names):
             err = result.values[k] / getattr(truth, name) - 1
-            nm = result.stages[-1].values[k] / getattr(truth, name) - 1
+            nm = result.stages[-1].restart.x[k]
+            nm = result.stages[-1].polish.x_start[k] if result.stages[-1].polish else nm
+            nm = np.exp(nm) * result.initial[k] / getattr(truth, name) - 1  # all 14 are log-scaled
             print(f"  {name:6s} error {err:+8.3%} (Nelder-Mead alone {nm:+8.3%})  std.err. "
                   f"{result.sensitivity.rse[k]:8.3%}  bootstrap {result.spread_rel[k]:7.3%}  "
                   f"{'not determined' if name in result.undetermined else ''}")
