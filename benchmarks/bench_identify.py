@@ -76,6 +76,16 @@ def main():
     cfg = paper_fit_config()
     runs = [prepare_run(r, cfg, f"run{u}.h5") for r, u in zip(paper_runs(60.0), PAPER_U0_V)]
     out, with_out, without = evaluation(runs, cfg)
+    short = [prepare_run(r, cfg, f"run{u}.h5") for r, u in zip(paper_runs(10.0), PAPER_U0_V)]
+    rng = np.random.default_rng(1)
+    xs = [rng.normal(0.0, 1e-3, len(cfg.names)) for _ in range(2 * 50)]
+    for label, workers in (("serial", 1), ("threads", 2)):
+        obj = Objective(short, cfg, paper_params(), 5.0, workers=workers)
+        off = 0 if workers == 1 else 50
+        t = time.perf_counter()
+        for x in xs[off:off + 50]:
+            obj(x)
+        print(f"one F_O of the first stage (three 5 s runs), {label}: {(time.perf_counter() - t) / 50 * 1e3:.2f} ms")
     (s_min, s_med), (p_min, p_med) = out["serial"], out["parallel"]
     print(f"one F_O on three 60 s runs: serial {s_min * 1e3:.1f} ms (median {s_med * 1e3:.1f}), "
           f"parallel {p_min * 1e3:.1f} ms (median {p_med * 1e3:.1f}): ratio {s_min / p_min:.2f}x")
@@ -99,10 +109,13 @@ def main():
         print(f"  {s.stage.name:12s} {st.total_s:6.0f} s: {st.calls} F_O, {st.simulations} simulations "
               f"({st.cache_hits} runs from the cache, {st.extensions} continued), simulate {st.simulate_s:.0f} s, "
               f"signals {st.signals_s:.0f} s, rest {st.total_s - st.simulate_s - st.signals_s:.0f} s")
-    pol = result.polish
-    print(f"  least-squares polish {pol.seconds:.0f} s ({pol.iterations} Jacobians, {pol.evaluations} residual "
-          f"vectors; F_O {pol.f_start:.5g} -> {pol.f:.5g}: {pol.message}); sensitivity and the rest "
-          f"{total - pol.seconds - sum(s.stats.total_s for s in result.stages):.0f} s")
+    polished = 0.0
+    for s in result.stages:
+        pol = s.polish
+        polished += pol.seconds
+        print(f"  polish of {s.stage.name!r}: {pol.seconds:.0f} s ({pol.iterations} Jacobians, {pol.evaluations} "
+              f"residual vectors; F_O {pol.f_start:.5g} -> {pol.f:.5g}: {pol.message})")
+    print(f"  sensitivity and the rest {total - polished - sum(s.stats.total_s for s in result.stages):.0f} s")
     print(f"  F_O = {result.f:.4g}; largest error of a determined parameter: "
           + max((f"{abs(v / getattr(truth, n) - 1):.2%} ({n})" for n, v in zip(result.names, result.values)
                  if n not in result.undetermined), key=lambda s: float(s.split('%')[0])))

@@ -227,6 +227,12 @@ class EvalStats:
     total_s: float = 0.0        # wall time in the objective altogether, s
 
 
+PARALLEL_MIN_S = 10.0
+"""s. Runs shorter than this are simulated one after another: measured on this 2-core machine (shared), an
+F_O of the three 5 s runs takes 3.2 ms serial and 4.0-4.3 ms with threads (each simulation ~1 ms, a thread
+pool's start and the contention cost more), while for the 60 s runs threads win (30 -> 16 ms idle,
+36 -> 33 ms loaded)."""
+
 _PAD_FRACTION = 0.01   # of the stage's length: the simulation's lead over the recording's last grid time
 _PAD_S = 0.05          # s, and at least this
 
@@ -243,7 +249,8 @@ class Objective:
     pipeline.bootstrap_restart); m the multiplicity of each run (1 each for
     the full data). Only runs with m > 0 are simulated, per-run integrals
     I_i(x) are cached, the runs missing from the cache are simulated together
-    on all cores, and a simulation that fails (or a parameter vector the model
+    on all cores (one after another for runs shorter than PARALLEL_MIN_S, unless
+    ``workers`` is given), and a simulation that fails (or a parameter vector the model
     refuses) makes F_O = inf.
     """
 
@@ -263,6 +270,8 @@ class Objective:
         # simulation is as often a hair behind the (noisy) recording as ahead of it
         self.t_stop = [_grid_time(r.t0_s, e.t_s[-1] + _PAD_FRACTION * (e.t_s[-1] - r.t0_s) + _PAD_S, r.rate_hz)
                        for r, e in zip(self.runs, self.exps)]
+        if workers is None and max(t - r.t0_s for t, r in zip(self.t_stop, self.runs)) < PARALLEL_MIN_S:
+            self.workers = 1  # short runs: starting the threads costs more than they save
         self.lengths = np.array([e.length_rad for e in self.exps])
         self._cache: dict[tuple[bytes, int], float] = {}
         self.stats = EvalStats()
