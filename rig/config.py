@@ -1,0 +1,227 @@
+"""The rig configuration, ``configs/rig.toml``: ports, encoders, supply limits.
+
+One frozen dataclass per TOML table. ``load_rig_config`` checks every key (type,
+range, unknown keys, the link budget of the encoder's baud rate, limits that fit the
+supply's polarity) and raises RigError naming the file and the key. The conversion
+of encoder counts to radians lives here, in ``EncoderAxis``, and nowhere else.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model.errors import RigError
+from rig.protocol import link_budget_hz
+
+POLARITIES = ("bipolar", "positive", "negative")
+
+
+@dataclass(frozen=True)
+class EncoderAxis:
+    """One encoder: counts per revolution, sign and zero (docs/protocol.md, Sect. 1.4).
+
+    angle = direction * 2 pi * counts / counts_per_rev - zero_offset_rad, in rad.
+    zero_offset_rad is the reading (after the direction) at the model's zero: for phi
+    the pendulum hanging down at rest, for theta the crank angle 0 of Fig. 1c.
+    """
+
+    counts_per_rev: int
+    direction: int = 1
+    zero_offset_rad: float = 0.0
+
+    @property
+    def resolution_rad(self) -> float:
+        """One count, rad."""
+        return 2 * math.pi / self.counts_per_rev
+
+    def to_rad(self, counts) -> np.ndarray:
+        """Angle in rad of (unwrapped) counts; unwrapped counts give an unwrapped angle."""
+        return self.direction * np.asarray(counts, dtype=np.float64) * self.resolution_rad - self.zero_offset_rad
+
+    def to_counts(self, angle_rad) -> np.ndarray:
+        """The counts an ideal encoder shows at ``angle_rad`` (nearest count), int64."""
+        counts = (np.asarray(angle_rad, dtype=np.float64) + self.zero_offset_rad) / self.resolution_rad
+        return np.round(self.direction * counts).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """The encoder device: its port (path or pyserial URL), link and the two axes."""
+
+    port: str
+    theta: EncoderAxis
+    phi: EncoderAxis
+    baud: int = 921600  # bit/s
+    rate_hz: float = 3124.0  # sample rate requested at start, Hz
+    hello_timeout_s: float = 2.0  # deadline for the handshake, s
+    reply_timeout_s: float = 1.0  # deadline for the answer to a command, s
+    source: str | None = None  # the TOML file it came from, for error messages
+
+
+@dataclass(frozen=True)
+class SupplyConfig:
+    """The voltage generator: port, link, polarity and limits on the motor voltage u.
+
+    u is the motor voltage in the paper's sign convention (docs/protocol.md, 2.3).
+    """
+
+    port: str
+    u_min_V: float
+    u_max_V: float
+    slew_V_per_s: float
+    polarity: str = "bipolar"
+    baud: int = 9600  # bit/s
+    reply_timeout_s: float = 1.0  # s
+    source: str | None = None
+
+    def setpoint_V(self, u_V: float) -> float:
+        """The supply setpoint (V) that gives motor voltage ``u_V``; RigError if not allowed."""
+        u = float(u_V)
+        if not math.isfinite(u):
+            raise RigError(f"motor voltage {u_V!r} is not a number", path=self.source, field="supply")
+        if u < self.u_min_V:
+            raise RigError(f"motor voltage {u:g} V is below u_min_V = {self.u_min_V:g} V", path=self.source, field="supply.u_min_V")
+        if u > self.u_max_V:
+            raise RigError(f"motor voltage {u:g} V is above u_max_V = {self.u_max_V:g} V", path=self.source, field="supply.u_max_V")
+        if self.polarity == "positive" and u < 0 or self.polarity == "negative" and u > 0:
+            raise RigError(
+                f"motor voltage {u:g} V is impossible with polarity = {self.polarity!r}",
+                path=self.source,
+                field="supply.polarity",
+            )
+        return -u if self.polarity == "negative" else u
+
+    def motor_voltage_V(self, setpoint_V: float) -> float:
+        """The motor voltage (V) that a supply setpoint (V) gives."""
+        return -setpoint_V if self.polarity == "negative" else setpoint_V
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Everything in configs/rig.toml."""
+
+    encoder: EncoderConfig
+    supply: SupplyConfig
+    source: str | None = None
+
+    def to_dict(self) -> dict:
+        """Plain values, for a recording's metadata."""
+        return asdict(self)
+
+
+class _Table:
+    """One TOML table and its dotted name, handing out checked values."""
+
+    def __init__(self, data: dict, name: str, path: str):
+        self.data, self.name, self.path = data, name, path
+
+    def _field(self, key: str) -> str:
+        return f"{self.name}.{key}" if self.name else key
+
+    def error(self, key: str, reason: str) -> RigError:
+        return RigError(reason, path=self.path, field=self._field(key))
+
+    def table(self, key: str, keys: tuple[str, ...]) -> _Table:
+        """The sub-table ``key``, which may hold only ``keys`` (a typo is caught first)."""
+        value = self.data.get(key)
+        if not isinstance(value, dict):
+            raise self.error(key, "missing table" if value is None else "must be a table")
+        sub = _Table(value, self._field(key), self.path)
+        unknown = sorted(set(value) - set(keys))
+        if unknown:
+            raise sub.error(unknown[0], f"unknown key (a typo? the keys are {', '.join(keys)})")
+        return sub
+
+    def get(self, key: str, kind: type, default=None, *, check=None):
+        """The value of ``key``, of type ``kind``; ``default`` None: required."""
+        if key not in self.data:
+            if default is None:
+                raise self.error(key, "missing")
+            return default
+        value = self.data[key]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+            raise self.error(key, f"must be {_KIND_NAMES[kind]}, got {value!r}")
+        if check is not None and not check[0](value):
+            raise self.error(key, f"{check[1]}, got {value!r}")
+        return value
+
+
+_KIND_NAMES = {int: "an integer", float: "a number", str: "a string"}
+_POSITIVE = (lambda v: v > 0 and math.isfinite(v), "must be > 0")
+_AXIS_KEYS = ("counts_per_rev", "direction", "zero_offset_rad")
+
+
+def _axis(t: _Table) -> EncoderAxis:
+    axis = EncoderAxis(
+        counts_per_rev=t.get("counts_per_rev", int, check=_POSITIVE),
+        direction=t.get("direction", int, 1, check=(lambda v: v in (1, -1), "must be 1 or -1")),
+        zero_offset_rad=t.get("zero_offset_rad", float, 0.0, check=(math.isfinite, "must be finite")),
+    )
+    return axis
+
+
+def load_rig_config(path: str | Path) -> RigConfig:
+    """Read and check a rig configuration TOML; RigError names the file and the key."""
+    path = str(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise RigError("no such file", path=path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"not valid TOML: {exc}", path=path) from None
+    root = _Table(data, "", path)
+    unknown = sorted(set(data) - {"encoder", "supply"})
+    if unknown:
+        raise root.error(unknown[0], "unknown table (the tables are encoder, supply)")
+
+    e = root.table("encoder", ("port", "baud", "rate_hz", "hello_timeout_s", "reply_timeout_s", "theta", "phi"))
+    baud = e.get("baud", int, 921600, check=_POSITIVE)
+    rate = e.get("rate_hz", float, 3124.0, check=_POSITIVE)
+    if rate > link_budget_hz(baud):
+        raise e.error(
+            "rate_hz",
+            f"{rate:g} Hz needs more than 90 % of a {baud} baud link (at most {link_budget_hz(baud):.0f} Hz;"
+            " see docs/protocol.md, Sect. 1.1)",
+        )
+    encoder = EncoderConfig(
+        port=e.get("port", str),
+        baud=baud,
+        rate_hz=rate,
+        hello_timeout_s=e.get("hello_timeout_s", float, 2.0, check=_POSITIVE),
+        reply_timeout_s=e.get("reply_timeout_s", float, 1.0, check=_POSITIVE),
+        theta=_axis(e.table("theta", _AXIS_KEYS)),
+        phi=_axis(e.table("phi", _AXIS_KEYS)),
+        source=path,
+    )
+
+    s = root.table("supply", ("port", "baud", "polarity", "u_min_V", "u_max_V", "slew_V_per_s", "reply_timeout_s"))
+    polarity = s.get("polarity", str, "bipolar", check=(lambda v: v in POLARITIES, f"must be one of {POLARITIES}"))
+    finite = (math.isfinite, "must be finite")
+    u_min = s.get("u_min_V", float, check=finite)
+    u_max = s.get("u_max_V", float, check=finite)
+    if u_min > u_max:
+        raise s.error("u_max_V", f"must be >= u_min_V = {u_min:g} V, got {u_max:g}")
+    if polarity == "positive" and u_min < 0:
+        raise s.error("u_min_V", f"must be >= 0 V with polarity = 'positive', got {u_min:g}")
+    if polarity == "negative" and u_max > 0:
+        raise s.error("u_max_V", f"must be <= 0 V with polarity = 'negative', got {u_max:g}")
+    if not u_min <= 0 <= u_max:
+        raise s.error("u_min_V" if u_min > 0 else "u_max_V", "the limits must include 0 V, the safe state")
+    supply = SupplyConfig(
+        port=s.get("port", str),
+        baud=s.get("baud", int, 9600, check=_POSITIVE),
+        polarity=polarity,
+        u_min_V=u_min,
+        u_max_V=u_max,
+        slew_V_per_s=s.get("slew_V_per_s", float, check=_POSITIVE),
+        reply_timeout_s=s.get("reply_timeout_s", float, 1.0, check=_POSITIVE),
+        source=path,
+    )
+    return RigConfig(encoder=encoder, supply=supply, source=path)

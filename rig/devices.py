@@ -1,0 +1,450 @@
+"""Drivers for the rig's two serial devices, one small class each, over pyserial.
+
+``EncoderDevice`` speaks the binary protocol of docs/protocol.md (Sect. 1): it opens
+the port exclusively, waits for the device's hello with a deadline, reads in large
+chunks on a reader thread and parses them there (rig.protocol.FrameParser), handing
+``Chunk`` objects (the raw bytes and their frames) to the caller through a queue.
+
+``Supply`` speaks the SCPI subset of Sect. 2 and refuses a voltage outside the
+configured limits before anything is sent.
+
+Both take their settings from rig.config. Errors: ``DeviceError`` (a RigError, so the
+CLI shows it as one red line) for a device that does not answer, answers wrongly or
+reports an error; its subclass ``Disconnected`` when the port goes away.
+"""
+from __future__ import annotations
+
+import queue
+import re
+import threading
+import time
+from dataclasses import dataclass
+
+import serial
+
+from model.errors import RigError
+from rig.config import EncoderConfig, SupplyConfig
+from rig.protocol import HELLO, PROTOCOL_VERSION, REPLY, FrameParser, Frames, Message
+
+
+class DeviceError(RigError):
+    """A device did not answer in time, answered wrongly, or reported an error."""
+
+
+class Disconnected(DeviceError):
+    """The port went away (cable pulled, device reset): pyserial read no data or failed."""
+
+
+class SupplyError(DeviceError):
+    """The supply's error queue held errors; ``errors`` lists them as (code, message)."""
+
+    def __init__(self, reason: str, errors: list[tuple[int, str]], *, path=None):
+        super().__init__(reason, path=path)
+        self.errors = errors
+
+
+def open_port(url: str, baud: int, timeout_s: float) -> serial.SerialBase:
+    """Open a serial port (a path or a pyserial URL) exclusively; DeviceError if it fails."""
+    try:
+        return serial.serial_for_url(url, baudrate=baud, timeout=timeout_s, write_timeout=2.0, exclusive=True)
+    except (serial.SerialException, OSError, ValueError) as exc:
+        raise DeviceError(f"cannot open the port: {exc}", path=url) from None
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One read from the encoder device while streaming.
+
+    host_time_s: time.monotonic() when the read returned, s (for rate displays and
+    stall detection only; sample times come from the device's ticks).
+    raw: the bytes read, unchanged (for the raw log). frames: what they parse to.
+    Parsing the concatenated ``raw`` of all chunks of a stream with a fresh
+    ``EncoderDevice.new_parser()`` gives the concatenated ``frames``.
+    """
+
+    host_time_s: float
+    raw: bytes
+    frames: Frames
+
+
+@dataclass(frozen=True)
+class EncoderInfo:
+    """What the encoder device said about itself at the handshake."""
+
+    identity: str
+    version: tuple[int, int]
+    counts_per_rev: tuple[int, int]  # theta, phi
+    tick_hz: int
+    rate_hz: float
+
+
+class EncoderDevice:
+    """The encoder data-acquisition device (docs/protocol.md, Sect. 1).
+
+    Use as a context manager, or call ``open()`` and ``close()``::
+
+        with EncoderDevice(cfg.encoder) as enc:
+            enc.start()
+            chunk = enc.read_chunk(timeout_s=0.5)   # Chunk or None; raises Disconnected
+            enc.stop()
+
+    read_interval_s: how long one read waits to gather bytes (the chunk size).
+    """
+
+    HELLO_RETRY_S = 0.25
+
+    def __init__(self, cfg: EncoderConfig, *, read_interval_s: float = 0.02):
+        self.cfg = cfg
+        self.read_interval_s = read_interval_s
+        self.info: EncoderInfo | None = None
+        self._ser: serial.SerialBase | None = None
+        self._thread: threading.Thread | None = None
+        self._closing = threading.Event()
+        self._lock = threading.Lock()
+        self._parser = FrameParser(tick_hz=1.0, first_seq=None)  # messages only, until start()
+        self._streaming = False
+        self._replies: queue.Queue = queue.Queue()
+        self._chunks: queue.Queue = queue.Queue()
+        self._error: DeviceError | None = None
+
+    # ------------------------------------------------------------ open and close
+
+    def open(self) -> EncoderInfo:
+        """Open the port, do the handshake, query the device and set its rate."""
+        self._ser = open_port(self.cfg.port, self.cfg.baud, self.read_interval_s)
+        self._thread = threading.Thread(target=self._reader, name=f"encoder-reader {self.cfg.port}", daemon=True)
+        self._thread.start()
+        try:
+            self._write("STOP")  # a previous host may have left it streaming
+            version, identity = self._handshake()
+            theta_cpr, phi_cpr = (int(v) for v in self.query("RES?").split(","))
+            tick_hz = int(self.query("TICK?"))
+            self.query(f"RATE {self.cfg.rate_hz:.6g}")
+            rate_hz = float(self.query("RATE?"))
+        except ValueError as exc:
+            self.close()
+            raise DeviceError(f"unexpected answer from the encoder device: {exc}", path=self.cfg.port) from None
+        except BaseException:
+            self.close()
+            raise
+        self.info = EncoderInfo(identity, version, (theta_cpr, phi_cpr), tick_hz, rate_hz)
+        for name, axis, cpr in (("theta", self.cfg.theta, theta_cpr), ("phi", self.cfg.phi, phi_cpr)):
+            if axis.counts_per_rev != cpr:
+                self.close()
+                raise RigError(
+                    f"is {axis.counts_per_rev} but the device {self.cfg.port} reports {cpr} counts per revolution",
+                    path=self.cfg.source,
+                    field=f"encoder.{name}.counts_per_rev",
+                )
+        return self.info
+
+    def close(self) -> None:
+        """Stop streaming if possible, stop the reader thread, close the port."""
+        if self._ser is None:
+            return
+        if self._streaming and self._error is None:
+            try:
+                self._write("STOP")
+            except DeviceError:
+                pass
+        self._closing.set()
+        try:
+            self._ser.cancel_read()
+        except (AttributeError, OSError, serial.SerialException):
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        try:
+            self._ser.close()
+        except (OSError, serial.SerialException):
+            pass
+        self._ser = None
+        self._streaming = False
+
+    def __enter__(self) -> EncoderDevice:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ commands
+
+    def query(self, command: str, timeout_s: float | None = None) -> str:
+        """Send one command and return the device's REPLY text; DeviceError on ERR or timeout."""
+        self._drain(self._replies)
+        self._write(command)
+        timeout_s = self.cfg.reply_timeout_s if timeout_s is None else timeout_s
+        msg = self._wait_message(REPLY, timeout_s)
+        if msg is None:
+            raise DeviceError(f"no reply to {command!r} within {timeout_s:g} s", path=self.cfg.port)
+        if msg.text.startswith("ERR"):
+            raise DeviceError(f"{command!r} refused: {msg.text}", path=self.cfg.port)
+        return msg.text
+
+    def new_parser(self) -> FrameParser:
+        """A parser for this device's stream (for re-parsing a raw log)."""
+        return FrameParser(tick_hz=self.info.tick_hz, rate_hz=self.info.rate_hz, first_seq=0)
+
+    def start(self) -> None:
+        """Start streaming: every byte read from now on goes into a Chunk."""
+        if self.info is None:
+            raise DeviceError("the device is not open", path=self.cfg.port)
+        with self._lock:
+            self._parser = self.new_parser()
+            self._streaming = True
+        self._drain(self._chunks)
+        self.query("START")
+
+    def stop(self) -> None:
+        """Stop streaming. The chunks read before the device's OK stay in the queue."""
+        try:
+            self.query("STOP")
+        finally:
+            self._streaming = False
+
+    def read_chunk(self, timeout_s: float = 0.5) -> Chunk | None:
+        """The next chunk read while streaming, or None after ``timeout_s``; raises Disconnected."""
+        try:
+            item = self._chunks.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        if isinstance(item, DeviceError):
+            self._chunks.put(item)  # every later call sees it too
+            raise item
+        return item
+
+    # ------------------------------------------------------------ internals
+
+    def _handshake(self) -> tuple[tuple[int, int], str]:
+        deadline = time.monotonic() + self.cfg.hello_timeout_s
+        while True:
+            self._write("HELLO")
+            msg = self._wait_message(HELLO, min(self.HELLO_RETRY_S, max(0.0, deadline - time.monotonic())))
+            if msg is not None:
+                break
+            if time.monotonic() >= deadline:
+                raise DeviceError(
+                    f"no hello from the encoder device within {self.cfg.hello_timeout_s:g} s"
+                    f" (is it the right port, and is the baud rate {self.cfg.baud}?)",
+                    path=self.cfg.port,
+                )
+        version = msg.version
+        if version is None or version[0] != PROTOCOL_VERSION[0]:
+            raise DeviceError(
+                f"the device speaks protocol {version}, this software speaks {PROTOCOL_VERSION[0]}.x",
+                path=self.cfg.port,
+            )
+        return version, msg.text
+
+    def _write(self, command: str) -> None:
+        if self._error is not None:
+            raise self._error
+        try:
+            self._ser.write(command.encode("ascii") + b"\n")
+        except (serial.SerialException, OSError) as exc:
+            raise Disconnected(f"write failed: {exc}", path=self.cfg.port) from None
+
+    def _wait_message(self, kind: int, timeout_s: float) -> Message | None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                item = self._replies.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return None
+            if isinstance(item, DeviceError):
+                self._replies.put(item)
+                raise item
+            if item.kind == kind:
+                return item
+
+    @staticmethod
+    def _drain(q: queue.Queue) -> None:
+        try:
+            while True:
+                item = q.get_nowait()
+                if isinstance(item, DeviceError):
+                    q.put(item)
+                    return
+        except queue.Empty:
+            pass
+
+    def _reader(self) -> None:
+        """The reader thread: large reads, parsed at once; messages and chunks to queues."""
+        while not self._closing.is_set():
+            try:
+                data = self._ser.read(1 << 16)  # returns after read_interval_s with what came
+            except (serial.SerialException, OSError) as exc:
+                if self._closing.is_set():
+                    return
+                # pyserial on Linux: "device reports readiness to read but returned no data"
+                self._error = Disconnected(f"the device went away: {exc}", path=self.cfg.port)
+                self._replies.put(self._error)
+                self._chunks.put(self._error)
+                return
+            if not data:
+                continue
+            now = time.monotonic()
+            with self._lock:
+                frames = self._parser.feed(data)
+                streaming = self._streaming
+            # The chunk first: when a caller sees a reply (STOP's OK), its chunk is queued.
+            if streaming:
+                self._chunks.put(Chunk(now, data, frames))
+            for msg in frames.messages:
+                self._replies.put(msg)
+
+
+# ------------------------------------------------------------------ the supply
+
+_ERROR_RE = re.compile(r'^\s*([+-]?\d+)\s*,\s*"?(.*?)"?\s*$')
+
+
+class Supply:
+    """The programmable voltage generator over RS-232 (docs/protocol.md, Sect. 2).
+
+    Voltages are the motor voltage u in V (the paper's sign convention); the
+    polarity setting of the config turns them into setpoints. Every setting is
+    followed by a check of the error queue. Use as a context manager or open()/close().
+    """
+
+    READ_POLL_S = 0.05  # the port's read timeout; replies are awaited in a loop to a deadline
+
+    def __init__(self, cfg: SupplyConfig):
+        self.cfg = cfg
+        self.identity: str | None = None
+        self.u_V: float | None = None  # the last motor voltage commanded, V
+        self._ser: serial.SerialBase | None = None
+
+    def open(self) -> str:
+        """Open the port and wait, up to the reply deadline, for the supply's identity."""
+        self._ser = open_port(self.cfg.port, self.cfg.baud, self.READ_POLL_S)
+        try:
+            self.identity = self.ask("*IDN?")
+        except DeviceError as exc:
+            self.close()
+            raise DeviceError(f"{exc.reason} (is it the right port, and is the baud rate {self.cfg.baud}?)", path=self.cfg.port) from None
+        return self.identity
+
+    def close(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except (OSError, serial.SerialException):
+                pass
+            self._ser = None
+
+    def __enter__(self) -> Supply:
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ SCPI
+
+    def ask(self, command: str) -> str:
+        """Send a query and return its reply line; DeviceError on timeout."""
+        self._write(command)
+        line = self._read_line(self.cfg.reply_timeout_s)
+        if line is None:
+            raise DeviceError(f"no reply to {command!r} within {self.cfg.reply_timeout_s:g} s", path=self.cfg.port)
+        return line
+
+    def read_errors(self) -> list[tuple[int, str]]:
+        """Empty the error queue (SYST:ERR? until 0); returns the errors as (code, message)."""
+        errors = []
+        for _ in range(32):  # SCPI queues are short; a supply that never says 0 is broken
+            reply = self.ask("SYST:ERR?")
+            m = _ERROR_RE.match(reply)
+            if m is None:
+                raise DeviceError(f"unexpected answer to SYST:ERR?: {reply!r}", path=self.cfg.port)
+            if int(m.group(1)) == 0:
+                return errors
+            errors.append((int(m.group(1)), m.group(2)))
+        raise DeviceError("the error queue does not empty", path=self.cfg.port)
+
+    def check_errors(self) -> None:
+        """Raise SupplyError if the error queue holds anything."""
+        errors = self.read_errors()
+        if errors:
+            text = "; ".join(f"{c}, {m}" for c, m in errors)
+            raise SupplyError(f"the supply reports: {text}", errors, path=self.cfg.port)
+
+    def set_voltage(self, u_V: float) -> None:
+        """Command motor voltage ``u_V`` (V) now; RigError before sending if out of limits."""
+        setpoint = self.cfg.setpoint_V(u_V)  # raises before anything is sent
+        self._write(f"VOLT {setpoint:.3f}")
+        self.check_errors()
+        self.u_V = float(u_V)
+
+    def voltage_V(self) -> float:
+        """The motor voltage (V) the supply's setpoint gives (read back with VOLT?)."""
+        reply = self.ask("VOLT?")
+        try:
+            return self.cfg.motor_voltage_V(float(reply))
+        except ValueError:
+            raise DeviceError(f"unexpected answer to VOLT?: {reply!r}", path=self.cfg.port) from None
+
+    def set_output(self, on: bool) -> None:
+        """Switch the output on or off."""
+        self._write("OUTP ON" if on else "OUTP OFF")
+        self.check_errors()
+
+    def output_on(self) -> bool:
+        """Whether the output is on (OUTP?)."""
+        reply = self.ask("OUTP?").upper()
+        if reply not in ("0", "1", "ON", "OFF"):
+            raise DeviceError(f"unexpected answer to OUTP?: {reply!r}", path=self.cfg.port)
+        return reply in ("1", "ON")
+
+    def ramp_to(self, u_V: float, *, dt_s: float = 0.02, clock=time.monotonic, sleep=time.sleep) -> None:
+        """Move the motor voltage to ``u_V`` (V) at no more than the configured slew (V/s).
+
+        Sends a setpoint every ``dt_s`` (or as fast as the link allows), each one
+        following the slew line from the start; all are checked against the limits
+        before the first is sent.
+        """
+        self.cfg.setpoint_V(u_V)
+        start = self.voltage_V() if self.u_V is None else self.u_V
+        self.cfg.setpoint_V(start)
+        t0 = clock()
+        while True:
+            step = self.cfg.slew_V_per_s * (clock() - t0)
+            u = u_V if abs(u_V - start) <= step else start + step * (1 if u_V > start else -1)
+            self.set_voltage(u)
+            if u == u_V:
+                return
+            sleep(dt_s)
+
+    def safe_off(self) -> list[tuple[int, str]]:
+        """Set 0 V and switch the output off, whatever the error queue says.
+
+        Returns the errors read afterwards; raises only if the supply cannot be
+        reached (DeviceError).
+        """
+        self._write("VOLT 0.000")  # 0 V is 0 V in any polarity, and always within the limits
+        self._write("OUTP OFF")
+        self.u_V = 0.0
+        return self.read_errors()
+
+    # ------------------------------------------------------------ internals
+
+    def _write(self, command: str) -> None:
+        try:
+            self._ser.write(command.encode("ascii") + b"\n")
+        except (serial.SerialException, OSError) as exc:
+            raise Disconnected(f"write failed: {exc}", path=self.cfg.port) from None
+
+    def _read_line(self, timeout_s: float) -> str | None:
+        """One reply line without its terminator, or None if none came within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        buf = bytearray()
+        while not buf.endswith(b"\n"):
+            if time.monotonic() > deadline:
+                return None
+            try:
+                buf += self._ser.read_until(b"\n")
+            except (serial.SerialException, OSError) as exc:
+                raise Disconnected(f"read failed: {exc}", path=self.cfg.port) from None
+        return buf.decode("ascii", errors="replace").strip()

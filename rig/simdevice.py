@@ -1,0 +1,512 @@
+"""The simulated rig: both devices on pseudo-terminals, a plant behind them.
+
+``SimRig`` opens one pseudo-terminal per device (raw mode) and serves them from one
+engine thread: it answers the encoder device's commands and streams SAMPLE frames
+(docs/protocol.md, Sect. 1), and it plays the SCPI supply (Sect. 2). Behind them a
+*plant* advances in device time, in blocks of ``block_s``, with the motor voltage the
+supply outputs; device time runs ``speed`` times as fast as the wall clock. The
+angles are quantised to counts by the encoder axes of rig.config, so a host that
+converts with the same axes gets the plant's angles back to within a count.
+
+A plant is any object with ``advance(t_s, u_V) -> (theta_rad, phi_rad)``: advance to
+``t_s[-1]`` holding the motor voltage ``u_V`` and return the angles at the sample
+times ``t_s`` (increasing, after the plant's current time). ``ModelPlant`` is the
+model of ``model/``; tests use small analytic plants.
+
+Faults for tests (``Faults``) are described in docs/protocol.md, Sect. 3; what was
+injected is counted in ``SimRig.stats``.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import math
+import os
+import re
+import select
+import struct
+import termios
+import threading
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rig.config import EncoderAxis
+from rig.protocol import encode_hello, encode_reply, encode_samples, link_budget_hz
+
+ENCODER_IDENTITY = "PendulumRig,EncoderDAQ-sim,SIM0001,1.0"
+SUPPLY_IDENTITY = "PendulumRig,Supply-sim,SIM0002,1.0"
+MAX_BACKLOG_BYTES = 1 << 16  # the simulated device's transmit buffer
+
+
+class ModelPlant:
+    """The model as a plant: ``simulate`` block by block, continuing from ``y_final``.
+
+    params: a model.params.Params (None: the paper's); y0: initial state (None: the
+    paper's, theta = -pi/2 rad, at rest); further keywords go to ``simulate``.
+    """
+
+    def __init__(self, params=None, y0=None, **simulate_kw):
+        from model.integrate import simulate
+        from model.params import paper_params
+
+        self._simulate = simulate
+        self.params = paper_params() if params is None else params
+        self._y = y0
+        self._t = 0.0
+        self._kw = {"sections": False, **simulate_kw}
+
+    def advance(self, t_s: np.ndarray, u_V: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance to t_s[-1] (s) at motor voltage u_V (V); theta, phi (rad) at t_s."""
+        t_s = np.asarray(t_s, dtype=np.float64)
+        rate_hz = (len(t_s) - 1) / (t_s[-1] - t_s[0]) if len(t_s) > 1 else 1.0 / (t_s[0] - self._t)
+        res = self._simulate(self.params, u=float(u_V), y0=self._y, t_span=(self._t, float(t_s[-1])),
+                             rate_hz=rate_hz, **self._kw)
+        if not res.success:
+            raise RuntimeError(f"the model failed at t = {self._t:g} s: {res.message}")
+        self._y, self._t = res.y_final, float(t_s[-1])
+        # the samples fall on res.t (same start and rate); interp only absorbs rounding
+        return np.interp(t_s, res.t, res.theta), np.interp(t_s, res.t, res.phi)
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Faults to inject (docs/protocol.md, Sect. 3). Times are device time in s."""
+
+    garbage_prob: float = 0.0  # per frame: a burst of 1-16 random bytes before it
+    corrupt_prob: float = 0.0  # per frame: its CRC altered
+    drop_prob: float = 0.0  # per frame: not sent, its seq skipped
+    pause_at_s: float | None = None  # after the first START
+    pause_s: float = 0.0
+    disconnect_after_s: float | None = None  # after the first START: the encoder port closes
+    supply_error_after_s: float | None = None  # after the first OUTP ON: the supply trips
+    seed: int = 0
+
+
+@dataclass
+class SimStats:
+    """What the simulated devices did, for tests to compare with what the host saw."""
+
+    frames_sent: int = 0  # good frames written
+    frames_corrupted: int = 0
+    frames_dropped: int = 0
+    frames_paused: int = 0
+    frames_overflowed: int = 0  # the host did not read: transmit buffer full
+    garbage_bytes: int = 0
+    disconnected: bool = False
+    supply_tripped: bool = False
+
+    @property
+    def frames_missing(self) -> int:
+        """Sequence numbers the host cannot receive intact."""
+        return self.frames_corrupted + self.frames_dropped + self.frames_paused + self.frames_overflowed
+
+
+class SimSupply:
+    """The SCPI supply's state and command interpreter (docs/protocol.md, Sect. 2)."""
+
+    ERRORS = {
+        -113: "Undefined header",
+        -221: "Settings conflict",
+        -222: "Data out of range",
+        -350: "Queue overflow",
+        301: "Output protection tripped",
+    }
+
+    def __init__(self, polarity: str = "bipolar", max_V: float = 30.0, identity: str = SUPPLY_IDENTITY):
+        self.polarity = polarity
+        self.range_V = (-max_V, max_V) if polarity == "bipolar" else (0.0, max_V)
+        self.identity = identity
+        self.setpoint_V = 0.0
+        self.output = False
+        self.tripped = False
+        self.errors: deque[int] = deque()
+        self.commands: list[str] = []  # every line received, for tests
+
+    @property
+    def motor_voltage_V(self) -> float:
+        """The voltage at the motor, V (paper's sign convention)."""
+        if not self.output:
+            return 0.0
+        return -self.setpoint_V if self.polarity == "negative" else self.setpoint_V
+
+    def trip(self) -> None:
+        """Fault: output off, error 301 queued, settings refused until restart."""
+        self.tripped = True
+        self.output = False
+        self._error(301)
+
+    def _error(self, code: int) -> None:
+        if len(self.errors) >= 16:
+            self.errors[-1] = -350
+        else:
+            self.errors.append(code)
+
+    def handle(self, line: str) -> str | None:
+        """Execute one command line; returns the reply line (without LF) or None."""
+        self.commands.append(line)
+        m = re.fullmatch(r"\s*([*A-Za-z:]+\??)\s*(.*?)\s*", line)
+        if m is None:
+            self._error(-113)
+            return None
+        header, arg = m.group(1).upper(), m.group(2).upper()
+        header = {"VOLTAGE": "VOLT", "SOUR:VOLT": "VOLT", "OUTPUT": "OUTP", "SYSTEM:ERROR?": "SYST:ERR?"}.get(
+            header, header
+        )
+        if header == "*IDN?":
+            return self.identity
+        if header == "*CLS":
+            self.errors.clear()
+            return None
+        if header == "SYST:ERR?":
+            if not self.errors:
+                return '0,"No error"'
+            code = self.errors.popleft()
+            return f'{code},"{self.ERRORS[code]}"'
+        if header == "VOLT?":
+            return f"{self.setpoint_V:.3f}"
+        if header == "OUTP?":
+            return "1" if self.output else "0"
+        if header == "VOLT":
+            try:
+                value = float(arg)
+            except ValueError:
+                self._error(-113)
+                return None
+            if not self.range_V[0] <= value <= self.range_V[1]:
+                self._error(-222)
+            elif self.tripped and value != 0.0:
+                self._error(-221)
+            else:
+                self.setpoint_V = value
+            return None
+        if header == "OUTP" and arg in ("ON", "1", "OFF", "0"):
+            on = arg in ("ON", "1")
+            if on and self.tripped:
+                self._error(-221)
+            else:
+                self.output = on
+            return None
+        self._error(-113)
+        return None
+
+
+def _open_pty() -> tuple[int, int, str]:
+    """A pseudo-terminal in raw mode: (master fd, slave fd, slave path)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)  # bytes pass unchanged (no echo, no CR/LF translation)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
+def _unread_bytes(slave_fd: int) -> int:
+    """Bytes written to the master that the host has not read yet."""
+    return struct.unpack("i", fcntl.ioctl(slave_fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+
+class SimRig:
+    """The simulated rig on two pseudo-terminals; ``encoder_path`` and ``supply_path``.
+
+    plant: see the module docstring. theta_axis, phi_axis: the encoders (counts per
+    revolution, direction, zero offset). rate_hz: initial sample rate, Hz. tick_hz:
+    device clock, Hz; tick_start: its value at power-up (ticks). speed: device time
+    per wall time. polarity, max_V: the supply (bipolar: -max_V..max_V, else 0..max_V).
+    baud: the nominal link of the encoder (for its rate limit). block_s: device time
+    per plant step, s.
+
+    Use as a context manager (or ``start()`` and ``stop()``).
+    """
+
+    def __init__(
+        self,
+        plant,
+        *,
+        theta_axis: EncoderAxis = EncoderAxis(4000),
+        phi_axis: EncoderAxis = EncoderAxis(4000),
+        rate_hz: float = 3124.0,
+        tick_hz: int = 1_000_000,
+        tick_start: int = 0,
+        speed: float = 1.0,
+        polarity: str = "bipolar",
+        max_V: float = 30.0,
+        baud: int = 921600,
+        block_s: float = 0.01,
+        faults: Faults = Faults(),
+    ):
+        if not speed > 0:
+            raise ValueError("speed must be > 0")
+        self.plant = plant
+        self.theta_axis, self.phi_axis = theta_axis, phi_axis
+        self.tick_hz, self.tick_start = int(tick_hz), int(tick_start)
+        self.speed, self.baud, self.block_s = float(speed), int(baud), float(block_s)
+        self.faults = faults
+        self.supply = SimSupply(polarity, max_V)
+        self.stats = SimStats()
+        self.voltage_log: list[tuple[float, float]] = [(0.0, 0.0)]  # (device time s, motor V) changes
+        self.encoder_commands: list[str] = []
+        self.error: BaseException | None = None  # an exception that stopped the engine
+        self._rng = np.random.default_rng(faults.seed)
+        self._enc_m, self._enc_s, self.encoder_path = _open_pty()
+        self._sup_m, self._sup_s, self.supply_path = _open_pty()
+        self._enc_in = bytearray()
+        self._sup_in = bytearray()
+        self._backlog = bytearray()
+        # sample clock: sample j after the base is at t_base + j / rate
+        self.rate_hz = float(rate_hz)
+        self._t_base, self._k_base = 0.0, 0
+        self._k_done = 0  # last sample index the plant has computed
+        self._queued: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # k, t, theta, phi
+        self._streaming = False
+        self._stream_k0 = 0  # sample index of seq 0
+        self._first_start_s: float | None = None
+        self._first_on_s: float | None = None
+        self._wall0 = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._engine, name="sim-rig", daemon=True)
+
+    # ------------------------------------------------------------ life cycle
+
+    def start(self) -> SimRig:
+        self._wall0 = time.monotonic()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the engine and close the pseudo-terminals; re-raises an engine error."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5.0)
+        for fd in (self._enc_m, self._enc_s, self._sup_m, self._sup_s):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._enc_m = self._enc_s = self._sup_m = self._sup_s = None
+        if self.error is not None:
+            raise RuntimeError("the simulated rig failed") from self.error
+
+    def __enter__(self) -> SimRig:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def device_time_s(self) -> float:
+        """Device time now, s."""
+        return (time.monotonic() - self._wall0) * self.speed
+
+    def sample_time_s(self, ticks) -> np.ndarray:
+        """Device time (s) of samples from their unwrapped ticks (as the parser gives them)."""
+        return (np.asarray(ticks, dtype=np.float64) - self.tick_start) / self.tick_hz
+
+    # ------------------------------------------------------------ engine
+
+    def _engine(self) -> None:
+        try:
+            while not self._stop.is_set():
+                reads = [fd for fd in (self._enc_m, self._sup_m) if fd is not None]
+                writes = [self._enc_m] if self._backlog and self._enc_m is not None else []
+                ready, _, _ = select.select(reads, writes, [], 0.005)
+                now = self.device_time_s()
+                self._advance(now)
+                if self._sup_m is not None and self._sup_m in ready:
+                    self._serve_supply(now)
+                if self._enc_m is not None and self._enc_m in ready:
+                    self._serve_encoder(now)
+                self._flush()
+                self._scheduled_faults(now)
+        except BaseException as exc:  # surfaced by stop()
+            self.error = exc
+
+    def _read(self, fd: int) -> bytes:
+        try:
+            return os.read(fd, 4096)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EIO):  # EIO: no host has the port open
+                return b""
+            raise
+
+    def _serve_supply(self, now: float) -> None:
+        self._sup_in += self._read(self._sup_m)
+        while b"\n" in self._sup_in:
+            line, _, rest = bytes(self._sup_in).partition(b"\n")
+            self._sup_in = bytearray(rest)
+            text = line.decode("ascii", errors="replace").strip()
+            if not text:
+                continue
+            was_on = self.supply.output
+            reply = self.supply.handle(text)
+            if self.supply.output and not was_on and self._first_on_s is None:
+                self._first_on_s = now
+            if reply is not None:
+                try:
+                    os.write(self._sup_m, reply.encode("ascii") + b"\n")
+                except BlockingIOError:
+                    pass  # the host does not read its replies
+
+    def _serve_encoder(self, now: float) -> None:
+        self._enc_in += self._read(self._enc_m)
+        while b"\n" in self._enc_in:
+            line, _, rest = bytes(self._enc_in).partition(b"\n")
+            self._enc_in = bytearray(rest)
+            text = line.decode("ascii", errors="replace").strip()
+            if text:
+                self.encoder_commands.append(text)
+                self._backlog += self._encoder_command(text, now)
+
+    def _encoder_command(self, text: str, now: float) -> bytes:
+        if text == "HELLO":
+            return encode_hello(ENCODER_IDENTITY)
+        if text == "*IDN?":
+            return encode_reply(ENCODER_IDENTITY)
+        if text == "RES?":
+            return encode_reply(f"{self.theta_axis.counts_per_rev},{self.phi_axis.counts_per_rev}")
+        if text == "TICK?":
+            return encode_reply(str(self.tick_hz))
+        if text == "RATE?":
+            return encode_reply(f"{self.rate_hz:.9g}")
+        if text.startswith("RATE "):
+            if self._streaming:
+                return encode_reply("ERR busy: streaming")
+            try:
+                rate = float(text[5:])
+            except ValueError:
+                return encode_reply("ERR bad number")
+            if not 0 < rate <= link_budget_hz(self.baud):
+                return encode_reply(f"ERR rate out of range (0, {link_budget_hz(self.baud):.0f}] Hz at {self.baud} baud")
+            self._set_rate(rate)
+            return encode_reply("OK")
+        if text == "START":
+            self._streaming = True
+            self._stream_k0 = self._k_at(now) + 1  # the next sample is seq 0
+            if self._first_start_s is None:
+                self._first_start_s = now
+            return encode_reply("OK")
+        if text == "STOP":
+            self._streaming = False
+            return encode_reply("OK")
+        return encode_reply("ERR unknown command")
+
+    # sample clock ------------------------------------------------
+
+    def _t_of(self, k: np.ndarray) -> np.ndarray:
+        return self._t_base + (k - self._k_base) / self.rate_hz
+
+    def _k_at(self, t: float) -> int:
+        """Index of the last sample at or before device time t."""
+        return self._k_base + int(math.floor((t - self._t_base) * self.rate_hz + 1e-9))
+
+    def _set_rate(self, rate: float) -> None:
+        # the new clock starts at the last sample computed, so it stays continuous
+        self._t_base = float(self._t_of(self._k_done))
+        self._k_base = self._k_done
+        self.rate_hz = rate
+
+    def _advance(self, now: float) -> None:
+        """Run the plant ahead of ``now`` by up to one block; send the samples due."""
+        while self._t_of(self._k_done) < now + self.block_s:
+            n = max(1, int(round(self.block_s * self.rate_hz)))
+            k = np.arange(self._k_done + 1, self._k_done + 1 + n)
+            t = self._t_of(k)
+            u = self.supply.motor_voltage_V
+            if u != self.voltage_log[-1][1]:
+                self.voltage_log.append((float(self._t_of(self._k_done)), u))
+            theta, phi = self.plant.advance(t, u)
+            self._queued.append((k, t, np.asarray(theta), np.asarray(phi)))
+            self._k_done = int(k[-1])
+        due = []
+        while self._queued and self._queued[0][1][0] <= now:
+            k, t, theta, phi = self._queued.pop(0)
+            m = t <= now
+            due.append((k[m], t[m], theta[m], phi[m]))
+            if not m.all():
+                self._queued.insert(0, (k[~m], t[~m], theta[~m], phi[~m]))
+                break
+        if due and self._streaming and self._enc_m is not None:
+            k, t, theta, phi = (np.concatenate(x) for x in zip(*due))
+            keep = k >= self._stream_k0
+            self._send_samples(k[keep], t[keep], theta[keep], phi[keep])
+
+    def _send_samples(self, k, t, theta, phi) -> None:
+        """Encode the samples as frames, with the faults, into the transmit backlog."""
+        if len(k) == 0:
+            return
+        f = self.faults
+        t_rel = t - self._first_start_s
+        sent = np.ones(len(k), dtype=bool)
+        if f.pause_at_s is not None:
+            paused = (t_rel >= f.pause_at_s) & (t_rel < f.pause_at_s + f.pause_s)
+            self.stats.frames_paused += int(paused.sum())
+            sent &= ~paused
+        if f.disconnect_after_s is not None:
+            sent &= t_rel < f.disconnect_after_s
+        if len(self._backlog) > MAX_BACKLOG_BYTES:  # the host is not reading
+            self.stats.frames_overflowed += int(sent.sum())
+            return
+        r = self._rng.random(len(k))
+        p_drop, p_corrupt = f.drop_prob, f.drop_prob + f.corrupt_prob
+        dropped = sent & (r < p_drop)
+        corrupt = sent & (r >= p_drop) & (r < p_corrupt)
+        garbage = sent & (r >= p_corrupt) & (r < p_corrupt + f.garbage_prob)
+        sent &= ~dropped
+        self.stats.frames_dropped += int(dropped.sum())
+        self.stats.frames_corrupted += int(corrupt.sum())
+        self.stats.frames_sent += int((sent & ~corrupt).sum())
+        crc_xor = np.where(corrupt, self._rng.integers(1, 2**32, len(k), dtype=np.uint32), 0).astype(np.uint32)
+        ticks = self.tick_start + np.round(t * self.tick_hz).astype(np.int64)
+        wire = encode_samples(
+            k - self._stream_k0, ticks, self.theta_axis.to_counts(theta), self.phi_axis.to_counts(phi), crc_xor=crc_xor
+        )
+        if not garbage.any():
+            self._backlog += wire[sent].tobytes()
+            return
+        for row, g in zip(wire[sent], garbage[sent]):
+            if g:
+                burst = self._rng.integers(0, 256, int(self._rng.integers(1, 17)), dtype=np.uint8).tobytes()
+                self.stats.garbage_bytes += len(burst)
+                self._backlog += burst
+            self._backlog += row.tobytes()
+
+    def _flush(self) -> None:
+        if not self._backlog or self._enc_m is None:
+            return
+        try:
+            n = os.write(self._enc_m, self._backlog)
+        except BlockingIOError:
+            return
+        del self._backlog[:n]
+
+    # faults -------------------------------------------------------
+
+    def _scheduled_faults(self, now: float) -> None:
+        f = self.faults
+        if (
+            f.disconnect_after_s is not None
+            and self._first_start_s is not None
+            and not self.stats.disconnected
+            and now - self._first_start_s >= f.disconnect_after_s
+        ):
+            self._disconnect_encoder()
+        if (
+            f.supply_error_after_s is not None
+            and self._first_on_s is not None
+            and not self.supply.tripped
+            and now - self._first_on_s >= f.supply_error_after_s
+        ):
+            self.supply.trip()
+            self.stats.supply_tripped = True
+
+    def _disconnect_encoder(self) -> None:
+        """Close the encoder's pseudo-terminal once the host has read what was sent."""
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and (self._backlog or _unread_bytes(self._enc_s) > 0):
+            self._flush()
+            time.sleep(0.002)
+        for fd in (self._enc_m, self._enc_s):
+            os.close(fd)
+        self._enc_m = self._enc_s = None
+        self.stats.disconnected = True

@@ -1,0 +1,111 @@
+"""Shared test scaffolding: analytic plants for the simulated rig, a scripted serial peer."""
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+import tty
+
+import numpy as np
+import pytest
+
+
+class AnalyticPlant:
+    """A plant with closed-form motion, for the simulated rig.
+
+    Crank: first order, tau * omega' = gain * u - omega (omega in rad/s, u in V),
+    solved exactly over each block of constant u. Pendulum: a damped linear
+    oscillator phi'' + 2 zeta wn phi' + wn^2 phi = 0, uncoupled from the crank.
+    """
+
+    def __init__(self, theta0=-math.pi / 2, omega0=-9.0, tau_s=0.2, gain=1.0, phi0=0.3, wn=7.6, zeta=0.02):
+        self.theta, self.omega, self.t = theta0, omega0, 0.0
+        self.theta0, self.omega0 = theta0, omega0
+        self.tau, self.gain = tau_s, gain
+        self.phi0, self.wn, self.zeta = phi0, wn, zeta
+
+    def advance(self, t_s, u_V):
+        t_s = np.asarray(t_s, dtype=float)
+        w_inf = self.gain * u_V
+        dt = t_s - self.t
+        decay = np.exp(-dt / self.tau)
+        theta = self.theta + w_inf * dt + (self.omega - w_inf) * self.tau * (1 - decay)
+        self.theta, self.omega, self.t = float(theta[-1]), float(w_inf + (self.omega - w_inf) * decay[-1]), float(t_s[-1])
+        return theta, self.phi_exact(t_s)
+
+    def theta_exact_unpowered(self, t):
+        """theta(t) from t = 0 if u was 0 all along, rad."""
+        return self.theta0 + self.omega0 * self.tau * (1 - np.exp(-np.asarray(t) / self.tau))
+
+    def phi_exact(self, t):
+        """phi(t) from rest at phi0, rad."""
+        t = np.asarray(t, dtype=float)
+        a = self.zeta * self.wn
+        wd = self.wn * math.sqrt(1 - self.zeta**2)
+        return np.exp(-a * t) * (self.phi0 * np.cos(wd * t) + self.phi0 * a / wd * np.sin(wd * t))
+
+
+@pytest.fixture
+def analytic_plant():
+    return AnalyticPlant()
+
+
+class ScriptedPeer:
+    """The far end of a pseudo-terminal that expects given lines and sends given replies.
+
+    The way PyMeasure tests its drivers (``expected_protocol``), but through a real
+    pseudo-terminal: ``pairs`` is a list of (line the driver must send, reply line or
+    None). ``check()`` fails if a line differed, came in addition, or never came.
+    """
+
+    def __init__(self, pairs):
+        self.pairs = list(pairs)
+        self.received: list[str] = []
+        self.mismatch: str | None = None
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        self.path = os.ttyname(self._slave)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self):
+        buf = b""
+        os.set_blocking(self._master, False)
+        while not self._stop.is_set():
+            try:
+                buf += os.read(self._master, 4096)
+            except (BlockingIOError, OSError):
+                time.sleep(0.002)
+                continue
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                text = line.decode()
+                i = len(self.received)
+                self.received.append(text)
+                if i >= len(self.pairs):
+                    self.mismatch = self.mismatch or f"unexpected extra line {text!r}"
+                    continue
+                sent, reply = self.pairs[i]
+                if text != sent:
+                    self.mismatch = self.mismatch or f"line {i}: expected {sent!r}, got {text!r}"
+                elif reply is not None:
+                    os.write(self._master, reply.encode() + b"\n")
+
+    def check(self):
+        time.sleep(0.05)  # let a stray last line arrive
+        assert self.mismatch is None, self.mismatch
+        assert self.received == [s for s, _ in self.pairs], "not every expected line was sent"
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=1)
+        os.close(self._master)
+        os.close(self._slave)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
