@@ -92,6 +92,9 @@ class EncoderDevice:
     """
 
     HELLO_RETRY_S = 0.25
+    CHUNK_BYTES = 1024  # with less than this waiting, a read waits read_interval_s for more;
+    # with more (a fast stream, or a backlog) it reads at once: a pty or N_TTY buffer holds
+    # only about 4 kB, and sleeping on a full one would stall the device
 
     def __init__(self, cfg: EncoderConfig, *, read_interval_s: float = 0.02):
         self.cfg = cfg
@@ -272,27 +275,42 @@ class EncoderDevice:
     def _reader(self) -> None:
         """The reader thread: large reads, parsed at once; messages and chunks to queues."""
         while not self._closing.is_set():
+            # Not one big read(n) with a timeout: if the port goes away during it, pyserial
+            # raises and drops the bytes it had gathered. Instead: wait for one byte, let
+            # a chunk gather, take what is there with one os.read.
+            data, error = b"", None
             try:
-                data = self._ser.read(1 << 16)  # returns after read_interval_s with what came
+                data = self._ser.read(1)  # waits up to read_interval_s
+                if data:
+                    if self._ser.in_waiting < self.CHUNK_BYTES:
+                        time.sleep(self.read_interval_s)
+                    waiting = self._ser.in_waiting
+                    if waiting:
+                        data += self._ser.read(waiting)
             except (serial.SerialException, OSError) as exc:
-                if self._closing.is_set():
-                    return
-                # pyserial on Linux: "device reports readiness to read but returned no data"
-                self._error = Disconnected(f"the device went away: {exc}", path=self.cfg.port)
-                self._replies.put(self._error)
-                self._chunks.put(self._error)
+                # pyserial on Linux: "device reports readiness to read but returned no
+                # data" from read, EIO from in_waiting
+                error = exc
+            if data:
+                self._deliver(data)
+            if error is not None:
+                if not self._closing.is_set():
+                    self._error = Disconnected(f"the device went away: {error}", path=self.cfg.port)
+                    self._replies.put(self._error)
+                    self._chunks.put(self._error)
                 return
-            if not data:
-                continue
-            now = time.monotonic()
-            with self._lock:
-                frames = self._parser.feed(data)
-                streaming = self._streaming
-            # The chunk first: when a caller sees a reply (STOP's OK), its chunk is queued.
-            if streaming:
-                self._chunks.put(Chunk(now, data, frames))
-            for msg in frames.messages:
-                self._replies.put(msg)
+
+    def _deliver(self, data: bytes) -> None:
+        """Parse one chunk; queue it (while streaming) and the messages in it."""
+        now = time.monotonic()
+        with self._lock:
+            frames = self._parser.feed(data)
+            streaming = self._streaming
+        # The chunk first: when a caller sees a reply (STOP's OK), its chunk is queued.
+        if streaming:
+            self._chunks.put(Chunk(now, data, frames))
+        for msg in frames.messages:
+            self._replies.put(msg)
 
 
 # ------------------------------------------------------------------ the supply
