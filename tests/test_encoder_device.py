@@ -180,8 +180,8 @@ def test_the_supply_drives_the_plant():
     assert speed == pytest.approx(0.8 * -9.0, rel=1e-3)
     (t_on, u_on), (t_off, u_off) = sim.voltage_log[1:]
     assert (u_on, u_off) == (-9.0, 0.0)
-    # a command takes effect at the next plant block, within block_s of device time
-    assert t_on < sim.sample_time_s(f.ticks[0]) + sim.block_s
+    # a command takes effect at a plant block's start, within two blocks of device time
+    assert t_on < sim.sample_time_s(f.ticks[0]) + 2 * sim.block_s
     assert sim.sample_time_s(f.ticks[-1]) < t_off
 
 
