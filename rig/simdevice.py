@@ -510,3 +510,26 @@ class SimRig:
             os.close(fd)
         self._enc_m = self._enc_s = None
         self.stats.disconnected = True
+
+
+def sim_rig_from_files(params_path=None, config_path=None, *, speed: float = 1.0, faults: Faults = Faults()) -> SimRig:
+    """The simulated rig running the model, ready to start.
+
+    params_path: a parameter TOML (model.params; None: the paper's parameters).
+    config_path: a rig config (configs/rig.toml) whose encoder resolutions, sample
+    rate, baud rate and supply polarity the simulated devices take; None: defaults
+    that match the shipped config.
+    """
+    from model.errors import RigError
+    from model.params import load_params, paper_params
+    from rig.config import load_rig_config
+
+    params = paper_params() if params_path is None else load_params(params_path)
+    if not speed > 0:
+        raise RigError(f"must be > 0, got {speed!r}", field="--speed")
+    kw = {}
+    if config_path is not None:
+        cfg = load_rig_config(config_path)
+        kw = dict(theta_axis=cfg.encoder.theta, phi_axis=cfg.encoder.phi, rate_hz=cfg.encoder.rate_hz,
+                  baud=cfg.encoder.baud, polarity=cfg.supply.polarity)
+    return SimRig(ModelPlant(params), speed=speed, faults=faults, **kw)
