@@ -114,7 +114,12 @@ class EncoderDevice:
 
     def open(self) -> EncoderInfo:
         """Open the port, do the handshake, query the device and set its rate."""
+        if self._ser is not None:
+            raise DeviceError("the device is already open", path=self.cfg.port)
         self._ser = open_port(self.cfg.port, self.cfg.baud, self.read_interval_s)
+        self._closing.clear()
+        self._replies, self._chunks, self._error = queue.Queue(), queue.Queue(), None
+        self._parser, self._streaming, self.info = FrameParser(tick_hz=1.0, first_seq=None), False, None
         self._thread = threading.Thread(target=self._reader, name=f"encoder-reader {self.cfg.port}", daemon=True)
         self._thread.start()
         try:
@@ -122,7 +127,7 @@ class EncoderDevice:
             version, identity = self._handshake()
             theta_cpr, phi_cpr = (int(v) for v in self.query("RES?").split(","))
             tick_hz = int(self.query("TICK?"))
-            self.query(f"RATE {self.cfg.rate_hz:.6g}")
+            self.query(f"RATE {self.cfg.rate_hz:.9g}")
             rate_hz = float(self.query("RATE?"))
         except ValueError as exc:
             self.close()
