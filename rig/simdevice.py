@@ -299,6 +299,13 @@ class SimRig:
         """Device time now, s."""
         return (time.monotonic() - self._wall0) * self.speed
 
+    def voltage_profile(self):
+        """The motor voltage the plant got so far, as a model.voltage.VoltageProfile (device time)."""
+        from model.voltage import VoltageProfile
+
+        times, volts = zip(*self.voltage_log)
+        return VoltageProfile.steps(times, volts)
+
     def sample_time_s(self, ticks) -> np.ndarray:
         """Device time (s) of samples from their unwrapped ticks (as the parser gives them)."""
         return (np.asarray(ticks, dtype=np.float64) - self.tick_start) / self.tick_hz

@@ -19,7 +19,7 @@ from conftest import AnalyticPlant
 from model.errors import RigError
 from rig.config import EncoderAxis, EncoderConfig, SupplyConfig
 from rig.devices import DeviceError, Disconnected, EncoderDevice, Supply
-from rig.protocol import REPLY, Frames
+from rig.protocol import REPLY, FrameParser, Frames
 from rig.simdevice import Faults, SimRig
 
 THETA = EncoderAxis(4000, direction=-1, zero_offset_rad=0.4)
@@ -193,3 +193,25 @@ def test_rates_beyond_3124_hz_and_the_link_budget():
     with _sim(baud=921600) as sim:  # the device's own link cannot carry 8 kHz
         with pytest.raises(DeviceError, match="RATE 8000' refused: ERR rate out of range"):
             EncoderDevice(_cfg(sim.encoder_path, rate_hz=8000.0, baud=2_000_000)).open()
+
+
+def test_a_host_that_does_not_read_loses_frames_the_device_counts():
+    import serial
+
+    with _sim(speed=3.0) as sim:
+        port = serial.Serial(sim.encoder_path, timeout=0.05, exclusive=True)
+        port.write(b"START\n")
+        time.sleep(1.0)  # not reading: the pty fills, then the device's 64 kB buffer
+        raw = b""
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:  # reading again: the stream goes on after a gap
+            raw += port.read(1 << 16)
+        port.write(b"STOP\n")
+        while chunk := port.read(1 << 16):
+            raw += chunk
+        port.close()
+    f = FrameParser(1e6, 3124.0).feed(raw)
+    assert sim.stats.frames_overflowed > 0
+    assert f.counts.frames_ok == sim.stats.frames_sent
+    assert f.counts.lost_frames == sim.stats.frames_overflowed
+    assert [m.text for m in f.messages] == ["OK", "OK"]
