@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rig.config import EncoderAxis
-from rig.protocol import encode_hello, encode_reply, encode_samples, link_budget_hz
+from rig.protocol import TICK_MOD, encode_hello, encode_reply, encode_samples, link_budget_hz
 
 ENCODER_IDENTITY = "PendulumRig,EncoderDAQ-sim,SIM0001,1.0"
 SUPPLY_IDENTITY = "PendulumRig,Supply-sim,SIM0002,1.0"
@@ -307,8 +307,15 @@ class SimRig:
         return VoltageProfile.steps(times, volts)
 
     def sample_time_s(self, ticks) -> np.ndarray:
-        """Device time (s) of samples from their unwrapped ticks (as the parser gives them)."""
-        return (np.asarray(ticks, dtype=np.float64) - self.tick_start) / self.tick_hz
+        """Device time (s) of samples from their unwrapped ticks (as the parser gives them).
+
+        Valid if the first of them came less than one tick wrap (71 min) after power-up.
+        """
+        ticks = np.asarray(ticks, dtype=np.int64)
+        if ticks.size == 0:
+            return np.zeros(0)
+        first = (int(ticks.flat[0]) - self.tick_start) % TICK_MOD
+        return (first + (ticks - ticks.flat[0])) / self.tick_hz
 
     # ------------------------------------------------------------ engine
 
