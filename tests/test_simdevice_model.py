@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("model.integrate", reason="the model has not landed on main yet")  # TODO: drop after merge
-from model.integrate import simulate  # noqa: E402
+from model.integrate import simulate
 from model.params import paper_params
 from rig.config import EncoderAxis, EncoderConfig, SupplyConfig, load_rig_config
 from rig.devices import EncoderDevice, Supply
