@@ -43,9 +43,13 @@ class EncoderAxis:
         return self.direction * np.asarray(counts, dtype=np.float64) * self.resolution_rad - self.zero_offset_rad
 
     def to_counts(self, angle_rad) -> np.ndarray:
-        """The counts an ideal encoder shows at ``angle_rad`` (nearest count), int64."""
+        """The counts an ideal incremental encoder shows at ``angle_rad``, int64.
+
+        floor, as a counter that steps when an edge passes (the same rule as
+        pipeline.simulation.quantise): to_rad(to_counts(a)) is within one count of a.
+        """
         counts = (np.asarray(angle_rad, dtype=np.float64) + self.zero_offset_rad) / self.resolution_rad
-        return np.round(self.direction * counts).astype(np.int64)
+        return np.floor(self.direction * counts).astype(np.int64)
 
 
 @dataclass(frozen=True)

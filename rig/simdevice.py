@@ -5,8 +5,9 @@ engine thread: it answers the encoder device's commands and streams SAMPLE frame
 (docs/protocol.md, Sect. 1), and it plays the SCPI supply (Sect. 2). Behind them a
 *plant* advances in device time, in blocks of ``block_s``, with the motor voltage the
 supply outputs; device time runs ``speed`` times as fast as the wall clock. The
-angles are quantised to counts by the encoder axes of rig.config, so a host that
-converts with the same axes gets the plant's angles back to within a count.
+angles are quantised to counts by the encoder axes of rig.config (floor, as an
+incremental encoder), so a host that converts with the same axes gets the plant's
+angles back to within one count.
 
 A plant is any object with ``advance(t_s, u_V) -> (theta_rad, phi_rad)``: advance to
 ``t_s[-1]`` holding the motor voltage ``u_V`` and return the angles at the sample

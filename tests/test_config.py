@@ -61,8 +61,13 @@ def test_counts_to_radians():
     assert axis.to_rad(0) == -0.25
     assert axis.to_rad(-1000) == pytest.approx(math.pi / 2 - 0.25)  # a quarter turn the other way
     angles = np.linspace(-30, 30, 10001)  # several turns: theta is unwrapped
-    back = axis.to_rad(axis.to_counts(angles))
-    assert np.max(np.abs(back - angles)) <= axis.resolution_rad / 2 + 1e-12
+    for ax in (axis, EncoderAxis(4000, direction=1, zero_offset_rad=-0.1)):
+        err = angles - ax.to_rad(ax.to_counts(angles))
+        # a counter steps at each edge: the reading is the edge last passed
+        if ax.direction == 1:
+            assert np.all((err >= -1e-12) & (err < ax.resolution_rad))
+        else:
+            assert np.all((err <= 1e-12) & (err > -ax.resolution_rad))
 
 
 def test_supply_limits_and_polarity(tmp_path):

@@ -94,6 +94,7 @@ def test_a_resolution_that_differs_from_the_config_names_the_key():
 
 
 def test_streaming_at_3124_hz_matches_the_plant_to_a_count():
+    # within one count (an incremental counter) plus the tick rounding (0.5 us at < 10 rad/s)
     plant = AnalyticPlant()
     with _sim(plant, tick_start=2**32 - 700_000) as sim, EncoderDevice(_cfg(sim.encoder_path)) as enc:
         chunks = _stream(enc, 1.2)
@@ -109,8 +110,8 @@ def test_streaming_at_3124_hz_matches_the_plant_to_a_count():
     t_dev = sim.sample_time_s(f.ticks)
     theta = THETA.to_rad(f.theta_counts)
     phi = PHI.to_rad(f.phi_counts)
-    assert np.max(np.abs(theta - plant.theta_exact_unpowered(t_dev))) <= THETA.resolution_rad / 2 + 1e-5
-    assert np.max(np.abs(phi - plant.phi_exact(t_dev))) <= PHI.resolution_rad / 2 + 1e-5
+    assert np.max(np.abs(theta - plant.theta_exact_unpowered(t_dev))) < THETA.resolution_rad + 1e-5
+    assert np.max(np.abs(phi - plant.phi_exact(t_dev))) < PHI.resolution_rad + 1e-5
     # the raw bytes of the chunks parse again to the same frames (what `rig recover` needs)
     again = enc.new_parser().feed(b"".join(ch.raw for ch in chunks))
     assert np.array_equal(again.seq, f.seq) and np.array_equal(again.theta_counts, f.theta_counts)

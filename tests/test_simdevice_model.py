@@ -65,9 +65,9 @@ def test_streamed_angles_match_a_direct_simulation_to_the_encoder_resolution():
     ref = simulate(params, u=profile, t_span=(0.0, t_dev[-1] + 0.01), rate_hz=3124.0, sections=False)
     theta_ref = np.interp(t_dev, ref.t, ref.theta)
     phi_ref = np.interp(t_dev, ref.t, ref.phi)
-    # half a count of quantisation, plus the tick rounding (0.5 us at < 12 rad/s) and
-    # the linear interpolation of the reference between its samples
-    tol = AXIS.resolution_rad / 2 + 1e-4
+    # one count (an incremental counter), plus the tick rounding (0.5 us at < 12 rad/s)
+    # and the linear interpolation of the reference between its samples
+    tol = AXIS.resolution_rad + 1e-4
     assert np.max(np.abs(AXIS.to_rad(f.theta_counts) - theta_ref)) < tol
     assert np.max(np.abs(AXIS.to_rad(f.phi_counts) - phi_ref)) < tol
     assert np.ptp(AXIS.to_rad(f.theta_counts)) > 5  # the crank turned: the voltage arrived
