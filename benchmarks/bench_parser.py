@@ -62,7 +62,7 @@ class NaiveParser:
         self.t0 = None
         self.frames = []  # (seq, ticks, t_s, theta, phi)
         self.messages = []  # (type, body)
-        self.frames_ok = self.crc_failures = self.lost_frames = self.garbage_bytes = 0
+        self.frames_ok = self.crc_failures = self.lost_frames = self.gaps = self.garbage_bytes = 0
 
     def feed(self, data: bytes) -> None:
         segments = (self.tail + data).split(b"\x00")
@@ -92,6 +92,7 @@ class NaiveParser:
             if self.first_seq is not None:
                 seq = self.first_seq + (seq_raw - self.first_seq) % 65536
                 self.lost_frames += seq - self.first_seq
+                self.gaps += seq > self.first_seq
             ticks, theta, phi = ticks_raw, theta_raw, phi_raw
             self.t0 = ticks
         else:
@@ -101,6 +102,7 @@ class NaiveParser:
             if self.ticks_per_frame is not None:
                 ds += 65536 * max(0, round((dt / self.ticks_per_frame - ds) / 65536))
             self.lost_frames += ds - 1
+            self.gaps += ds > 1
             seq, ticks = s + ds, t + dt
             theta = th + (theta_raw - thr + 2**31) % 2**32 - 2**31
             phi = p + (phi_raw - pr + 2**31) % 2**32 - 2**31

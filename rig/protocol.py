@@ -235,13 +235,15 @@ class Counts:
 
     frames_ok: good sample frames. crc_failures: corrupted sample frames, dropped.
     lost_frames: sequence numbers missing between good frames, for any reason
-    (dropped by the device, corrupted, cut by noise). garbage_bytes: bytes that
-    belong to no good frame or message. message_bytes: bytes of REPLY / HELLO.
+    (dropped by the device, corrupted, cut by noise). gaps: places in the sequence
+    where at least one frame is missing. garbage_bytes: bytes that belong to no good
+    frame or message. message_bytes: bytes of REPLY / HELLO messages.
     """
 
     frames_ok: int = 0
     crc_failures: int = 0
     lost_frames: int = 0
+    gaps: int = 0
     garbage_bytes: int = 0
     message_bytes: int = 0
 
@@ -250,7 +252,7 @@ class Counts:
 
 
 def _fields(c: Counts) -> tuple[int, ...]:
-    return c.frames_ok, c.crc_failures, c.lost_frames, c.garbage_bytes, c.message_bytes
+    return c.frames_ok, c.crc_failures, c.lost_frames, c.gaps, c.garbage_bytes, c.message_bytes
 
 
 def _empty_int() -> np.ndarray:
@@ -382,8 +384,8 @@ class FrameParser:
             else:
                 garbage += e - s + 1
 
-        unwrapped, lost = self._unwrap(rec)
-        counts = Counts(len(rec), crc_failures, lost, garbage, message_bytes)
+        unwrapped, lost, gaps = self._unwrap(rec)
+        counts = Counts(len(rec), crc_failures, lost, gaps, garbage, message_bytes)
         self.counts = self.counts + counts
         if unwrapped is None:
             return Frames(messages=tuple(messages), counts=counts)
@@ -398,10 +400,10 @@ class FrameParser:
         self._tail = tail[drop:].tobytes()
         return drop
 
-    def _unwrap(self, rec: np.ndarray) -> tuple[np.ndarray | None, int]:
-        """Unwrapped (seq, ticks, theta, phi) of the good frames, and the frames lost."""
+    def _unwrap(self, rec: np.ndarray) -> tuple[np.ndarray | None, int, int]:
+        """Unwrapped (seq, ticks, theta, phi) of the good frames, frames lost, gaps."""
         if len(rec) == 0:
-            return None, 0
+            return None, 0, 0
         raw = np.stack([rec[k].astype(np.int64) for k in ("seq", "ticks", "theta", "phi")])
         lost = 0
         if self._last_raw is None:
@@ -420,8 +422,9 @@ class FrameParser:
             # A gap of 2^16 frames or more: the ticks tell how many seq wraps were missed.
             expected = steps[1] / self._ticks_per_frame
             steps[0] += SEQ_MOD * np.maximum(np.round((expected - steps[0]) / SEQ_MOD), 0).astype(np.int64)
+        gaps = int(lost > 0) + int(np.count_nonzero(steps[0] > 1))
         lost += int(np.sum(steps[0] - 1))
         unwrapped = self._last_unwrapped[:, None] + np.cumsum(steps, axis=1)
         self._last_raw = raw[:, -1]
         self._last_unwrapped = unwrapped[:, -1]
-        return unwrapped, lost
+        return unwrapped, lost, gaps

@@ -139,6 +139,7 @@ def test_a_pause_is_a_stall_and_a_gap():
         chunks = _stream(enc, 1.0)
     f = _all_frames(chunks)
     assert f.counts.lost_frames == sim.stats.frames_paused == pytest.approx(0.6 * 3124, abs=2)
+    assert f.counts.gaps == 1
     gap = np.argmax(np.diff(f.t_s))
     assert np.diff(f.t_s)[gap] == pytest.approx(0.6, abs=2e-3) and np.diff(f.seq)[gap] - 1 == f.counts.lost_frames
     arrivals = np.array([ch.host_time_s for ch in chunks if len(ch.frames)])

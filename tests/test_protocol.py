@@ -184,6 +184,7 @@ def test_faults_are_counted_exactly():
     assert c.crc_failures == len(corrupted)
     assert c.garbage_bytes == n_garbage + SAMPLE_WIRE_LEN
     assert c.lost_frames == len(dropped) + len(corrupted) + 1
+    assert c.gaps == 6  # 3-5, 10-11, 500, 1000, the cut frame, 2990
     assert c.frames_ok == 3000 - len(dropped) - len(corrupted) - 1
     assert SAMPLE_WIRE_LEN * (c.frames_ok + c.crc_failures) + c.garbage_bytes == len(stream)
     assert set(np.diff(f.seq)) == {1, 2, 3, 4}  # the gaps show in the seq steps
@@ -194,7 +195,7 @@ def test_frames_lost_before_the_first_one_are_counted():
     seq, ticks, theta, phi = _true_stream(10)
     wire = encode_samples(seq, ticks, theta, phi)[4:].tobytes()
     f, p = _parse(wire)  # first_seq=0: the stream starts at seq 0 after START
-    assert p.counts.lost_frames == 4 and f.seq[0] == 4 and f.t_s[0] == 0.0
+    assert p.counts.lost_frames == 4 and p.counts.gaps == 1 and f.seq[0] == 4 and f.t_s[0] == 0.0
     f, p = _parse(wire, first_seq=None)
     assert p.counts.lost_frames == 0
 
@@ -257,10 +258,11 @@ def test_parser_agrees_with_the_per_frame_reference_on_damaged_streams(seed):
     for i in range(0, len(stream), 1000):
         ref.feed(stream[i : i + 1000])
     c = p.counts
-    assert (c.frames_ok, c.crc_failures, c.lost_frames, c.garbage_bytes) == (
+    assert (c.frames_ok, c.crc_failures, c.lost_frames, c.gaps, c.garbage_bytes) == (
         ref.frames_ok,
         ref.crc_failures,
         ref.lost_frames,
+        ref.gaps,
         ref.garbage_bytes,
     )
     assert c.crc_failures > 0 and c.lost_frames > 0 and c.garbage_bytes > 0  # the stream is damaged
