@@ -59,6 +59,9 @@ class ModelPlant:
         self._y = y0
         self._t = 0.0
         self._kw = {"sections": False, **simulate_kw}
+        # Compile the integrator now (seconds on a fresh machine, cached after), not on
+        # the first block, where it would stall the device past the host's hello deadline.
+        simulate(self.params, u=0.0, y0=y0, t_span=(0.0, 1e-3), rate_hz=1000.0, **self._kw)
 
     def advance(self, t_s: np.ndarray, u_V: float) -> tuple[np.ndarray, np.ndarray]:
         """Advance to t_s[-1] (s) at motor voltage u_V (V); theta, phi (rad) at t_s."""
