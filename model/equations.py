@@ -28,6 +28,22 @@ assert NAMES[M_BF] == "M_B" and NAMES[I_P] == "I" and len(NAMES) == 21 == fx._BA
 
 TWO_OVER_PI = 2.0 / math.pi
 
+# Combinations of parameters that the right-hand side needs, computed once in
+# pack() and stored after the effects' slots: a division costs as much as the
+# rest of a term, and these would otherwise be redone at every evaluation.
+(D_K, D_K2, D_K3, D_KB1, D_K2KB1, D_ROD, D_MMS, D_AM, D_AMB, D_MSM, D_AMR, D_M22, D_W1, D_MGR, D_MO,
+ D_TS, D_MB) = range(fx.N_PACKED, fx.N_PACKED + 17)
+N_WITH_DERIVED = D_MB + 1
+
+
+def _derived(v: dict) -> list[float]:
+    a, b, b1, m, m_s, m_b = v["a"], v["b"], v["b1"], v["m"], v["m_s"], v["m_b"]
+    k = a / b
+    kb1 = a * b1 / (b * b)
+    return [k, k * k, k ** 3, kb1, k * k * kb1, (b - b1) ** 2 * m_b, m + m_s, a * m, a * m_b, 1.0 + m_s / m,
+            a * m * v["r"], v["I"] + m * v["r"] ** 2, k * (b - b1) * m_b * v["g"], m * v["g"] * v["r"],
+            TWO_OVER_PI * v["M_O"], TWO_OVER_PI * v["T_S"], TWO_OVER_PI * v["M_B"]]
+
 
 def pack(params: Params) -> tuple[tuple[float, ...], int]:
     """The parameters as one flat tuple of floats for the compiled code, and the number of states.
@@ -45,24 +61,23 @@ def pack(params: Params) -> tuple[tuple[float, ...], int]:
             p[fx.SLOT[prm.key]] = prm.neutral if values is None else values[prm.key]
         if values is not None and effect.states == 0 and not effect.measurement:
             p[fx.ANY_FORCE] = 1.0
-    return tuple(float(x) for x in p), 4 + fx.extra_states(params.effects)
+    packed = [float(x) for x in p] + _derived(params.values())
+    return tuple(packed), 4 + fx.extra_states(params.effects)
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
 def kinematics(s, c, p):
     """The paper's Eq. 3 factors (G, F, F1, H, H1) at sin theta = s, cos theta = c."""
-    a = p[A]
-    b = p[B]
-    k = a / b
-    G = 1.0 / math.sqrt(1.0 - k * k * s * s)
-    kb1 = a * p[B1] / (b * b)
+    k = p[D_K]
+    kb1 = p[D_KB1]
+    G = 1.0 / math.sqrt(1.0 - p[D_K2] * s * s)
     F = (1.0 + k * G * c) * s
     F1 = (1.0 + kb1 * G * c) * s
     s2 = 2.0 * s * c          # sin 2 theta
     c2 = c * c - s * s        # cos 2 theta
     G3s = G * G * G * s2 * s2
-    H = a * p[M] * (c + k * G * c2 + 0.25 * k * k * k * G3s)
-    H1 = a * p[M_B] * (c + kb1 * G * c2 + 0.25 * k * k * kb1 * G3s)
+    H = p[D_AM] * (c + k * G * c2 + 0.25 * p[D_K3] * G3s)
+    H1 = p[D_AMB] * (c + kb1 * G * c2 + 0.25 * p[D_K2KB1] * G3s)
     return G, F, F1, H, H1
 
 
@@ -74,44 +89,39 @@ def inertia_terms(s, c, sph, cph, p):
     """
     G, F, F1, H, H1 = kinematics(s, c, p)
     a = p[A]
-    b = p[B]
-    m = p[M]
-    r = p[R]
-    k2 = (a / b) ** 2
+    k2 = p[D_K2]
     s2 = 2.0 * s * c
-    rod = (b - p[B1]) ** 2 * p[M_B]
+    rod = p[D_ROD]
     G2 = G * G
-    m11 = p[I_O] + a * a * (F * F * (m + p[M_S]) + F1 * F1 * p[M_B]) + k2 * c * c * (rod + G2 * p[I_B])
-    m12 = -a * m * r * F * cph
-    m22 = p[I_P] + m * r * r
+    m11 = p[I_O] + a * a * (F * F * p[D_MMS] + F1 * F1 * p[M_B]) + k2 * c * c * (rod + G2 * p[I_B])
+    m12 = -p[D_AMR] * F * cph
+    m22 = p[D_M22]
     # n11 = (1/2) d m11 / d theta. The paper prints (1 - k2 cos^2) in the last factor;
     # differentiating G^2 cos^2 gives (1 - k2 G^2 cos^2) (docs/model.md).
-    n11 = (a * F * H * (1.0 + p[M_S] / m) + a * F1 * H1
+    n11 = (a * F * H * p[D_MSM] + a * F1 * H1
            - 0.5 * k2 * s2 * (rod + G2 * p[I_B] * (1.0 - k2 * G2 * c * c)))
-    n12 = a * m * r * F * sph
-    n21 = -r * H * cph
+    n12 = p[D_AMR] * F * sph
+    n21 = -p[R] * H * cph
     return m11, m12, m22, n11, n12, n21, G, F, F1
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
 def gravity(c, sph, p):
     """w(q) of Eq. 1 (N m) from cos theta = c and sin phi = sph."""
-    w1 = (p[A] / p[B]) * (p[B] - p[B1]) * p[M_B] * p[GRAV] * c
-    w2 = p[M] * p[GRAV] * p[R] * sph
-    return w1, w2
+    return p[D_W1] * c, p[D_MGR] * sph
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
 def resistance(thd, phd, F, p):
     """r_e of Eq. 7 without the C_O theta_dot term (which the motor carries): N m each."""
     aF = p[A] * F
-    r1 = (aF * aF * p[C_S] * thd + TWO_OVER_PI * p[M_O] * math.atan(p[EPS_O] * thd)
-          + TWO_OVER_PI * aF * p[T_S] * math.atan(p[EPS_S] * aF * thd))
-    r2 = p[C_B] * phd + TWO_OVER_PI * p[M_BF] * math.atan(p[EPS_B] * phd)
+    r1 = (aF * aF * p[C_S] * thd + p[D_MO] * math.atan(p[EPS_O] * thd)
+          + aF * p[D_TS] * math.atan(p[EPS_S] * aF * thd))
+    r2 = p[C_B] * phd + p[D_MB] * math.atan(p[EPS_B] * phd)
     return r1, r2
 
 
-@njit(cache=True, nogil=True, error_model='numpy')
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
 def accelerations(th, ph, thd, phd, torque, u, p):
     """theta'' and phi'' (rad/s^2) of Eq. 7, and d(torque)/dt (N m/s) for inductance.
 
@@ -133,8 +143,8 @@ def accelerations(th, ph, thd, phd, torque, u, p):
         q1, q2 = fx.effect_forces(th, ph, thd, phd, F, F1, w1, p)
     b1 = drive - n11 * thd * thd - n12 * phd * phd - w1 - r1 + q1
     b2 = -n21 * thd * thd - w2 - r2 + q2
-    det = m11 * m22 - m12 * m12
-    return (m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det, dtorque
+    inv_det = 1.0 / (m11 * m22 - m12 * m12)
+    return (m22 * b1 - m12 * b2) * inv_det, (m11 * b2 - m12 * b1) * inv_det, dtorque
 
 
 @njit(cache=True, nogil=True, error_model='numpy')

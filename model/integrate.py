@@ -1,10 +1,12 @@
-"""The compiled simulator: Dormand-Prince 8(5,3) with dense output and Poincare sections.
+"""The compiled simulator: Dormand-Prince with dense output and Poincare sections.
 
 One entry point, :func:`simulate`, in the style of ``scipy.integrate.solve_ivp``;
 :func:`simulate_batch` runs many at once on all cores (the compiled kernel
-releases the GIL, so plain threads scale). The method is DOP853 of Hairer,
-Norsett and Wanner with scipy's coefficients, error norm and step control, and
-its 7th-order continuous extension for output and events.
+releases the GIL, so plain threads scale). Two methods, both with scipy's
+coefficients, error norms and step control: ``"RK45"``, Dormand-Prince 5(4)
+with its free 4th-order continuous extension (the default: on this system it
+reaches 1e-6 rad over 60 s with the fewest evaluations), and ``"DOP853"``,
+Hairer's 8(5,3) with its 7th-order extension (for tight tolerances).
 
 Error control judges angles on the circle: the scale of theta and phi is
 ``atol + rtol * pi`` (absolute), not relative to the unwrapped angle, which
@@ -21,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _dop
+from scipy.integrate._ivp.rk import RK45 as _RK45
 
 from model.effects import DELTA_PHI
 from model.equations import accelerations, pack
@@ -32,21 +35,32 @@ from model.voltage import VoltageProfile, as_profile, segment, voltage_at
 # "rad/s", a slip of units), phi_0 = 0 rad, both at rest.
 PAPER_Y0 = (-math.pi / 2, 0.0, 0.0, 0.0)
 PAPER_RATE_HZ = 3124.0   # the rig's sampling rate, 3.124 kHz
-DEFAULT_RTOL = 1e-10
-DEFAULT_ATOL = 1e-10
+DEFAULT_METHOD = "RK45"
+DEFAULT_RTOL = 3e-10
+DEFAULT_ATOL = 3e-10
 
+# DOP853 (method 1): scipy's coefficients.
 _A = np.ascontiguousarray(_dop.A, dtype=np.float64)
 _B = np.ascontiguousarray(_dop.B, dtype=np.float64)
 _C = np.ascontiguousarray(_dop.C, dtype=np.float64)
 _E3 = np.ascontiguousarray(_dop.E3, dtype=np.float64)
 _E5 = np.ascontiguousarray(_dop.E5, dtype=np.float64)
 _D = np.ascontiguousarray(_dop.D, dtype=np.float64)
-_NS = 12       # stages of the step (the 13th row of K is f at the new point)
+_NS = 12       # stages of the step (row 12 of K is f at the new point)
 _NSX = 16      # stages with the three extra ones of the dense output
+# Dormand-Prince 5(4) (method 0): scipy's RK45 coefficients, 4th-order dense output for free.
+_A45 = np.ascontiguousarray(_RK45.A, dtype=np.float64)
+_B45 = np.ascontiguousarray(_RK45.B, dtype=np.float64)
+_C45 = np.ascontiguousarray(_RK45.C, dtype=np.float64)
+_E45 = np.ascontiguousarray(_RK45.E, dtype=np.float64)
+_P45 = np.ascontiguousarray(_RK45.P, dtype=np.float64)
+_NS45 = 6      # stages (row 6 of K is f at the new point)
+RK45, DOP853 = 0, 1
+METHODS = {"RK45": RK45, "DOP853": DOP853}
+_ERROR_ORDER = (4, 7)  # of the embedded error estimates; the step exponent is -1/(order+1)
 _SAFETY = 0.9
 _MIN_FACTOR = 0.2
 _MAX_FACTOR = 10.0
-_EXPONENT = -1.0 / 8.0
 TWO_PI = 2.0 * math.pi
 
 STATUS_OK = 0
@@ -69,9 +83,9 @@ def _scale(y, y_new, i, rtol, atol):
 
 
 # In the hot path every function that receives arrays is inlined, and the
-# physics (model.equations.accelerations) takes only scalars and a tuple: a
-# numba call with array arguments costs reference-count traffic that is several
-# times the price of the physics itself.
+# physics (model.equations.accelerations, inlined too) takes only scalars and a
+# tuple: a numba call with array arguments costs reference-count traffic, and a
+# call with a tuple copies it, each several times the price of a term of physics.
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
 def _eval(y, p, u, K, s):
     """Row s of K := dy/dt at state y and input voltage u (V)."""
@@ -86,32 +100,50 @@ def _eval(y, p, u, K, s):
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _step(t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
-    """One DOP853 step of size h from (t, y) with y'(t) in K[0]; returns the error norm."""
+def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
+    """One step of size h from (t, y) with y'(t) in K[0]; fills K, y_new; returns the error norm."""
     n = y.shape[0]
-    for s in range(1, _NS + 1):
-        if s < _NS:
+    ns = _NS45 if method == RK45 else _NS
+    for s in range(1, ns + 1):
+        if s < ns:
             for i in range(n):
                 acc = 0.0
-                for j in range(s):
-                    acc += _A[s, j] * K[j, i]
+                if method == RK45:
+                    for j in range(s):
+                        acc += _A45[s, j] * K[j, i]
+                    ts = t + _C45[s] * h
+                else:
+                    for j in range(s):
+                        acc += _A[s, j] * K[j, i]
+                    ts = t + _C[s] * h
                 ytmp[i] = y[i] + h * acc
-            ts = t + _C[s] * h
-        else:  # the new point; its slope is row _NS of K (first same as last)
+        else:  # the new point; its slope is row ns of K (first same as last)
             for i in range(n):
                 acc = 0.0
-                for j in range(_NS):
-                    acc += _B[j] * K[j, i]
+                if method == RK45:
+                    for j in range(ns):
+                        acc += _B45[j] * K[j, i]
+                else:
+                    for j in range(ns):
+                        acc += _B[j] * K[j, i]
                 y_new[i] = y[i] + h * acc
                 ytmp[i] = y_new[i]
             ts = t + h
         _eval(ytmp, p, ua + du * (ts - ta), K, s)
+    if method == RK45:
+        acc = 0.0
+        for i in range(n):
+            e = 0.0
+            for j in range(ns + 1):
+                e += _E45[j] * K[j, i]
+            acc += (h * e / _scale(y, y_new, i, rtol, atol)) ** 2
+        return math.sqrt(acc / n)
     e5 = 0.0
     e3 = 0.0
     for i in range(n):
         a5 = 0.0
         a3 = 0.0
-        for j in range(_NS + 1):
+        for j in range(ns + 1):
             a5 += _E5[j] * K[j, i]
             a3 += _E3[j] * K[j, i]
         sc = _scale(y, y_new, i, rtol, atol)
@@ -123,9 +155,21 @@ def _step(t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _dense(t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
-    """The coefficients Fd (7 x n) of the continuous extension over the last step."""
+def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
+    """The coefficients Fd of the continuous extension over the last step; returns the extra evaluations.
+
+    RK45: Fd[r] = h (K^T P)[:, r], the power-basis coefficients of x^(r+1).
+    DOP853: Fd[0..6] as scipy's Dop853DenseOutput, after three extra stages.
+    """
     n = y.shape[0]
+    if method == RK45:
+        for i in range(n):
+            for r in range(4):
+                acc = 0.0
+                for j in range(_NS45 + 1):
+                    acc += _P45[j, r] * K[j, i]
+                Fd[r, i] = h * acc
+        return 0
     for s in range(_NS + 1, _NSX):
         for i in range(n):
             acc = 0.0
@@ -143,20 +187,22 @@ def _dense(t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
             for j in range(_NSX):
                 acc += _D[r, j] * K[j, i]
             Fd[3 + r, i] = h * acc
+    return _NSX - _NS - 1
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _interp(Fd, y, x, i):
-    """Component i of the dense output at fraction x of the step (scipy's Dop853DenseOutput)."""
+def _poly(method, f0, f1, f2, f3, f4, f5, f6, x):
+    """The dense output's increment over y_old at fraction x, from one component's coefficients."""
+    if method == RK45:
+        return x * (f0 + x * (f1 + x * (f2 + x * f3)))
     w = 1.0 - x
-    v = Fd[6, i] * x
-    v = (v + Fd[5, i]) * w
-    v = (v + Fd[4, i]) * x
-    v = (v + Fd[3, i]) * w
-    v = (v + Fd[2, i]) * x
-    v = (v + Fd[1, i]) * w
-    v = (v + Fd[0, i]) * x
-    return v + y[i]
+    return x * (f0 + w * (f1 + x * (f2 + w * (f3 + x * (f4 + w * (f5 + x * f6))))))
+
+
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
+def _interp(method, Fd, y, x, i):
+    """Component i of the dense output at fraction x of the step."""
+    return y[i] + _poly(method, Fd[0, i], Fd[1, i], Fd[2, i], Fd[3, i], Fd[4, i], Fd[5, i], Fd[6, i], x)
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
@@ -169,7 +215,7 @@ def _norm(v, y, rtol, atol):
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def _initial_step(t, y, p, ua, du, ta, rtol, atol, ytmp, K):
+def _initial_step(order, t, y, p, ua, du, ta, rtol, atol, ytmp, K):
     """Hairer's starting step (as scipy's select_initial_step); f = y'(t) is in K[0]."""
     n = y.shape[0]
     d0 = _norm(y, y, rtol, atol)
@@ -184,22 +230,22 @@ def _initial_step(t, y, p, ua, du, ta, rtol, atol, ytmp, K):
     if d1 <= 1e-15 and d2 <= 1e-15:
         h1 = max(1e-6, h0 * 1e-3)
     else:
-        h1 = (0.01 / max(d1, d2)) ** (1.0 / 8.0)
+        h1 = (0.01 / max(d1, d2)) ** (1.0 / (order + 1))
     return min(100.0 * h0, h1)
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def _crossing(Fd, y, target, x_lo, x_hi):
+def _crossing(method, Fd, y, target, x_lo, x_hi):
     """The fraction x in [x_lo, x_hi] where theta's dense output equals target (Illinois method)."""
-    g_lo = _interp(Fd, y, x_lo, 0) - target
-    g_hi = _interp(Fd, y, x_hi, 0) - target
+    g_lo = _interp(method, Fd, y, x_lo, 0) - target
+    g_hi = _interp(method, Fd, y, x_hi, 0) - target
     side = 0
     x = x_lo
     for _ in range(100):
         if g_hi == g_lo:
             break
         x = x_hi - g_hi * (x_hi - x_lo) / (g_hi - g_lo)
-        gx = _interp(Fd, y, x, 0) - target
+        gx = _interp(method, Fd, y, x, 0) - target
         if gx == 0.0 or abs(x_hi - x_lo) < 1e-15:
             break
         if (gx > 0.0) == (g_hi > 0.0):
@@ -225,14 +271,17 @@ def _grow(ev, n_ev):
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps):
+def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap,
+           max_steps):
     """Integrate from t0 to t1; returns outputs on the grid t0 + i dt_out, events and counters."""
     n = y0.shape[0]
+    ns = _NS45 if method == RK45 else _NS
+    exponent = -1.0 / (_ERROR_ORDER[method] + 1)
     y = y0.copy()
     y_new = np.empty(n)
     ytmp = np.empty(n)
     K = np.empty((_NSX, n))
-    Fd = np.empty((7, n))
+    Fd = np.zeros((7, n))
     out = np.empty((n, n_out))  # component-major: out[0] is theta, contiguous
     ev = np.empty((ev_cap, 2 + n))
     n_ev = 0
@@ -267,7 +316,7 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
         _eval(y, p, ua, K, 0)
         nfev += 1
         if h_abs <= 0.0:
-            h_abs = _initial_step(t, y, p, ua, du, ta, rtol, atol, ytmp, K)
+            h_abs = _initial_step(_ERROR_ORDER[method], t, y, p, ua, du, ta, rtol, atol, ytmp, K)
             nfev += 1
         while t < seg_end:
             if nsteps >= max_steps:
@@ -284,13 +333,13 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
                 if t_new >= seg_end or seg_end - t_new < min_step:
                     t_new = seg_end
                 h = t_new - t
-                err = _step(t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol)
-                nfev += _NS
+                err = _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol)
+                nfev += ns
                 if err < 1.0:
                     if err == 0.0:
                         factor = _MAX_FACTOR
                     else:
-                        factor = min(_MAX_FACTOR, _SAFETY * err ** _EXPONENT)
+                        factor = min(_MAX_FACTOR, _SAFETY * err ** exponent)
                     if rejected:
                         factor = min(1.0, factor)
                     step_h = h
@@ -299,7 +348,7 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
                 if not (err == err):  # NaN from a blown-up state
                     h_abs *= _MIN_FACTOR
                 else:
-                    h_abs *= max(_MIN_FACTOR, _SAFETY * err ** _EXPONENT)
+                    h_abs *= max(_MIN_FACTOR, _SAFETY * err ** exponent)
                 rejected = True
                 nrej += 1
             if status != STATUS_OK:
@@ -317,21 +366,20 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
             kb = math.floor(y_new[0] / TWO_PI)
             crossed = want_events and ka != kb
             if crossed or (io < n_out and t0 + io * dt_out <= t_new):
-                _dense(t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd)
-                nfev += _NSX - _NS - 1
+                nfev += _dense(method, t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd)
             if crossed:
                 up = kb > ka
                 kk = ka + 1 if up else ka
                 x_prev = 0.0
                 while (up and kk <= kb) or ((not up) and kk > kb):
-                    x = _crossing(Fd, y, TWO_PI * kk, x_prev, 1.0)
+                    x = _crossing(method, Fd, y, TWO_PI * kk, x_prev, 1.0)
                     x_prev = x
                     if n_ev == ev.shape[0]:
                         ev = _grow(ev, n_ev)
                     ev[n_ev, 0] = t + x * step_h
                     ev[n_ev, 1] = kk
                     for i in range(n):
-                        ev[n_ev, 2 + i] = _interp(Fd, y, x, i)
+                        ev[n_ev, 2 + i] = _interp(method, Fd, y, x, i)
                     ev[n_ev, 2] = TWO_PI * kk
                     n_ev += 1
                     kk = kk + 1 if up else kk - 1
@@ -353,13 +401,12 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
                     yi = y[i]
                     for j in range(io, io_end):
                         x = (t0 + j * dt_out - t) * inv_h
-                        w = 1.0 - x
-                        out[i, j] = yi + x * (f0 + w * (f1 + x * (f2 + w * (f3 + x * (f4 + w * (f5 + x * f6))))))
+                        out[i, j] = yi + _poly(method, f0, f1, f2, f3, f4, f5, f6, x)
                 io = io_end
             t = t_new
             for i in range(n):
                 y[i] = y_new[i]
-                K[0, i] = K[_NS, i]  # first same as last
+                K[0, i] = K[ns, i]  # first same as last
     # Grid points that rounding put a hair past t1 take the final state.
     while status == STATUS_OK and io < n_out:
         for i in range(n):
@@ -441,7 +488,7 @@ def initial_state(params: Params, y0=None) -> np.ndarray:
 
 def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float = PAPER_RATE_HZ,
              rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, sections: bool = True,
-             max_steps: int = 50_000_000, progress=None) -> SimResult:
+             max_steps: int = 50_000_000, progress=None, method: str = DEFAULT_METHOD) -> SimResult:
     """Simulate the rig: Eq. 7 with the switched-on effects, driven by u(t).
 
     params  -- the parameter set (``model.params.paper_params()`` for the paper's)
@@ -454,7 +501,11 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     sections -- record the Poincare points where theta crosses a multiple of 2 pi
     progress -- optional callable taking the fraction done (0-1); the run is then made in
                 50 pieces that continue each other (same grid, step size carried over)
+    method  -- "RK45" (Dormand-Prince 5(4), the default) or "DOP853" (8(5,3))
     """
+    if method not in METHODS:
+        raise RigError(f"must be one of {', '.join(METHODS)}, got {method!r}", field="method")
+    code = METHODS[method]
     profile = as_profile(u)
     p, n = pack(params)
     y = initial_state(params, y0)
@@ -485,7 +536,7 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     status, h, y_fin, t_fin = STATUS_OK, 0.0, y, t0
     for k, (a, b, m) in enumerate(bounds):
         out, ev, y_fin, t_fin, nf, ns, nr, status, h = _solve(
-            p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
+            code, p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
             bool(sections), 64, int(max_steps) - nsteps)
         outs.append(out if k == 0 else out[:, 1:])
         evs.append(ev)

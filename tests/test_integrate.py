@@ -52,10 +52,13 @@ def test_compiled_rhs_matches_a_plain_python_transcription():
         np.testing.assert_allclose(derivative(P, y, u), make_rhs(P, u)(0.0, y), rtol=1e-12, atol=1e-12)
 
 
-def test_energy_is_conserved_without_resistance_or_drive():
+@pytest.mark.parametrize("method, tol", [("RK45", 1e-12), ("DOP853", 1e-11)])
+def test_energy_is_conserved_without_resistance_or_drive(method, tol):
+    # The model's check: the equations must conserve energy when nothing drives or
+    # damps them, so the integrator runs tight enough not to hide a 1e-9 drift.
     free = P.replace(C_O=0.0, M_O=0.0, c_s=0.0, T_S=0.0, c_B=0.0, M_B=0.0)
     y0 = (0.3, 0.5, 9.0, -4.0)
-    r = simulate(free, u=0.0, y0=y0, t_span=(0.0, 10.0), rate_hz=500.0)
+    r = simulate(free, u=0.0, y0=y0, t_span=(0.0, 10.0), rate_hz=500.0, method=method, rtol=tol, atol=tol)
     p, _ = pack(free)
     E = np.array([energy(np.array(s), p) for s in zip(r.theta, r.phi, r.theta_dot, r.phi_dot)])
     kinetic0 = E[0] - energy(np.array([y0[0], y0[1], 0.0, 0.0]), p)
@@ -64,9 +67,16 @@ def test_energy_is_conserved_without_resistance_or_drive():
     assert np.max(np.abs(E - E[0])) / abs(E[0]) < 1e-9
 
 
-def test_periodic_run_matches_scipy_dop853_to_1e6_rad_over_60s():
-    sols = scipy_reference(P, lambda t: -10.8, PAPER_Y0, (0.0, 60.0))
-    r = simulate(P, u=-10.8, t_span=(0.0, 60.0))
+@pytest.fixture(scope="module")
+def periodic_reference():
+    return scipy_reference(P, lambda t: -10.8, PAPER_Y0, (0.0, 60.0))
+
+
+@pytest.mark.parametrize("options", [{}, dict(method="DOP853", rtol=1e-10, atol=1e-10)],
+                         ids=["default", "DOP853"])
+def test_periodic_run_matches_scipy_dop853_to_1e6_rad_over_60s(periodic_reference, options):
+    sols = periodic_reference
+    r = simulate(P, u=-10.8, t_span=(0.0, 60.0), **options)
     ref = evaluate(sols, r.t)
     assert r.success and r.t[-1] == pytest.approx(60.0)
     assert len(r.t) == int(60 * 3124) + 1
@@ -83,11 +93,13 @@ def test_chaotic_run_agrees_pointwise_for_2s_and_in_its_statistics_after():
     early = r.t <= 2.0
     assert np.max(np.abs(r.theta[early] - ref[0][early])) < 1e-6
     assert np.max(np.abs(r.phi[early] - ref[1][early])) < 1e-6
-    # After the trajectories part, the attractor's statistics must still agree.
+    # After the trajectories part, the attractor's statistics must still agree: the
+    # mean crank speed to 1 %; the spread of phi_dot, which varies by +-10 % from one
+    # 40 s window to the next in chaos (turnovers come in bursts), to 15 %.
     late = r.t > 20.0
     speed, speed_ref = np.mean(r.theta_dot[late]), np.mean(ref[2][late])
-    assert speed == pytest.approx(speed_ref, rel=0.02)
-    assert np.std(r.phi_dot[late]) == pytest.approx(np.std(ref[3][late]), rel=0.05)
+    assert speed == pytest.approx(speed_ref, rel=0.01)
+    assert np.std(r.phi_dot[late]) == pytest.approx(np.std(ref[3][late]), rel=0.15)
     assert np.max(np.abs(r.phi[late] - ref[1][late])) > 0.1  # they did part: this is chaos
 
 
@@ -164,7 +176,7 @@ def test_bad_arguments_are_refused(kwargs, field):
 
 def test_counts_and_result_fields():
     r = simulate(P, u=-9.0, t_span=(0.0, 2.0))
-    assert r.nfev > 12 * r.nsteps > 0
+    assert r.nfev > 6 * r.nsteps > 0
     assert r.theta.shape == r.phi.shape == r.theta_dot.shape == r.phi_dot.shape == r.t.shape
     assert r.extra.shape == (0, len(r.t))
     assert r.y0.tolist() == list(PAPER_Y0)
