@@ -1,9 +1,11 @@
-"""Speed of the compiled simulator against scipy's solve_ivp(DOP853) with a plain Python RHS.
+"""Speed of the compiled simulator against scipy's solve_ivp with a plain Python RHS.
 
 60 s of motion at u0 = -9 V (chaotic), the default tolerance, output at the
-rig's 3.124 kHz, both in this one run. Prints the ratio, both evaluation
-counts and the time per evaluation; compile time and the cached start of a
-new process are measured apart, in subprocesses.
+rig's 3.124 kHz, all in this one run: the compiled RK45 (the default) and
+DOP853 against scipy's DOP853 (the issue's baseline) and RK45 at the same
+tolerance. Prints the ratios, the evaluation counts and the time per
+evaluation; compile time and the cached start of a new process are measured
+apart, in subprocesses.
 
     python benchmarks/bench_simulator.py
 """
@@ -22,7 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.python_model import make_rhs  # noqa: E402
-from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, PAPER_Y0, simulate  # noqa: E402
+from model.integrate import (DEFAULT_ATOL, DEFAULT_METHOD, DEFAULT_RTOL, PAPER_RATE_HZ, PAPER_Y0,  # noqa: E402
+                             simulate)
 from model.params import paper_params  # noqa: E402
 
 U0 = -9.0
@@ -56,25 +59,30 @@ def main():
           f"numba's cache")
 
     p = paper_params()
-    simulate(p, U0, t_span=(0, 1))
-    t_ours, r = best_of(lambda: simulate(p, U0, t_span=(0, T)), 20)
-    t_quiet, rq = best_of(lambda: simulate(p, U0, t_span=(0, T), rate_hz=0), 20)
-
     from scipy.integrate import solve_ivp
 
     f = make_rhs(p, U0)
     t_eval = np.arange(0, T, 1 / PAPER_RATE_HZ)
-    t_scipy, s = best_of(lambda: solve_ivp(f, (0, T), PAPER_Y0, method="DOP853", rtol=DEFAULT_RTOL,
-                                           atol=DEFAULT_ATOL, t_eval=t_eval), 2)
-    print(f"60 s at u0 = {U0} V, rtol = atol = {DEFAULT_RTOL:g}, output at {PAPER_RATE_HZ:g} Hz "
-          f"({len(r.t)} samples)")
-    print(f"  compiled DOP853: {t_ours * 1e3:8.2f} ms  {r.nfev:7d} evaluations  "
-          f"{t_ours / r.nfev * 1e9:6.0f} ns per evaluation (all included)")
-    print(f"  same, no output: {t_quiet * 1e3:8.2f} ms  {rq.nfev:7d} evaluations  "
-          f"{t_quiet / rq.nfev * 1e9:6.0f} ns per evaluation")
-    print(f"  scipy DOP853   : {t_scipy * 1e3:8.2f} ms  {s.nfev:7d} evaluations  "
-          f"{t_scipy / s.nfev * 1e6:6.1f} us per evaluation (plain Python right-hand side)")
-    print(f"  speed ratio: {t_scipy / t_ours:.0f}x  ({T / t_ours:.0f} simulated s per wall s)")
+    rows = {}
+    for method in ("RK45", "DOP853"):
+        simulate(p, U0, t_span=(0, 1), method=method)
+        rows[f"compiled {method}"] = best_of(lambda: simulate(p, U0, t_span=(0, T), method=method), 20)
+        rows[f"compiled {method}, no output"] = best_of(
+            lambda: simulate(p, U0, t_span=(0, T), method=method, rate_hz=0), 20)
+        rows[f"scipy {method}"] = best_of(
+            lambda: solve_ivp(f, (0, T), PAPER_Y0, method=method, rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL,
+                              t_eval=t_eval), 2)
+    print(f"60 s at u0 = {U0} V, rtol = atol = {DEFAULT_RTOL:g} for all, output at {PAPER_RATE_HZ:g} Hz "
+          f"({len(t_eval)} samples); scipy with a plain Python right-hand side")
+    for name, (seconds, res) in rows.items():
+        unit, scale = ("us", 1e6) if name.startswith("scipy") else ("ns", 1e9)
+        print(f"  {name:28s} {seconds * 1e3:8.2f} ms  {res.nfev:7d} evaluations  "
+              f"{seconds / res.nfev * scale:6.1f} {unit} per evaluation")
+    default = rows[f"compiled {DEFAULT_METHOD}"][0]
+    print(f"speed ratio, the default ({DEFAULT_METHOD}) against scipy DOP853: "
+          f"{rows['scipy DOP853'][0] / default:.0f}x ({T / default:.0f} simulated s per wall s)")
+    for method in ("RK45", "DOP853"):
+        print(f"speed ratio, same method ({method}): {rows[f'scipy {method}'][0] / rows[f'compiled {method}'][0]:.0f}x")
 
 
 if __name__ == "__main__":
