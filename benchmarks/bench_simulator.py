@@ -75,6 +75,32 @@ def main():
     print(f"  scipy DOP853   : {t_scipy * 1e3:8.2f} ms  {s.nfev:7d} evaluations  "
           f"{t_scipy / s.nfev * 1e6:6.1f} us per evaluation (plain Python right-hand side)")
     print(f"  speed ratio: {t_scipy / t_ours:.0f}x  ({T / t_ours:.0f} simulated s per wall s)")
+    effects_cost(p)
+
+
+def effects_cost(p):
+    """Each effect of the catalogue switched on alone (its typical magnitude), then all at once.
+
+    The runs differ in their trajectories, so the time per evaluation is the
+    figure to compare with the paper's model; an effect that is off must leave
+    the paper's model at its own cost.
+    """
+    from model.effects import CATALOGUE
+
+    t_base, rb = best_of(lambda: simulate(p, U0, t_span=(0, T), rate_hz=0), 10)
+    per_eval = t_base / rb.nfev
+    print(f"effects at their typical magnitude, 60 s at u0 = {U0} V, no output (best of 5; paper's model "
+          f"{per_eval * 1e9:.0f} ns per evaluation):")
+    cases = [(e.name, p.with_effect(e.name)) for e in CATALOGUE]
+    every = p
+    for e in CATALOGUE:
+        every = every.with_effect(e.name)
+    cases.append(("all of them", every))
+    for name, q in cases:
+        simulate(q, U0, t_span=(0, 0.1), rate_hz=0)
+        t_e, re_ = best_of(lambda: simulate(q, U0, t_span=(0, T), rate_hz=0), 5)
+        print(f"  {name:22s} {t_e * 1e3:8.2f} ms  {re_.nfev:8d} evaluations  {t_e / re_.nfev * 1e9:6.0f} ns "
+              f"per evaluation ({t_e / re_.nfev / per_eval:4.2f}x)")
 
 
 if __name__ == "__main__":
