@@ -68,7 +68,7 @@ def kinematics(s, c, p):
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
 def inertia_terms(s, c, sph, cph, p):
-    """m11, m12, m22, n11, n12, n21 of Eq. 2 (kg m^2) and the factors G, F, F1.
+    """m11, m12, m22, n11, n12, n21 of Eq. 2 (kg m^2) and the factors G, F, F1, H, H1 of Eq. 3.
 
     s, c are sin and cos of theta; sph, cph of phi (computed once by the caller).
     """
@@ -90,7 +90,7 @@ def inertia_terms(s, c, sph, cph, p):
            - 0.5 * k2 * s2 * (rod + G2 * p[I_B] * (1.0 - k2 * G2 * c * c)))
     n12 = a * m * r * F * sph
     n21 = -r * H * cph
-    return m11, m12, m22, n11, n12, n21, G, F, F1
+    return m11, m12, m22, n11, n12, n21, G, F, F1, H, H1
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
@@ -123,16 +123,22 @@ def accelerations(th, ph, thd, phd, torque, u, p):
     c = math.cos(th)
     sph = math.sin(ph)
     cph = math.cos(ph)
-    m11, m12, m22, n11, n12, n21, G, F, F1 = inertia_terms(s, c, sph, cph, p)
+    m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, p)
     w1, w2 = gravity(c, sph, p)
     r1, r2 = resistance(thd, phd, F, p)
     drive, dtorque = fx.motor_torque(u, thd, torque, p)
-    q1 = 0.0
-    q2 = 0.0
+    b1 = drive - n11 * thd * thd - n12 * phd * phd - w1 - r1
+    b2 = -n21 * thd * thd - w2 - r2
     if p[fx.ANY_FORCE] != 0.0:
-        q1, q2 = fx.effect_forces(th, ph, thd, phd, F, F1, w1, p)
-    b1 = drive - n11 * thd * thd - n12 * phd * phd - w1 - r1 + q1
-    b2 = -n21 * thd * thd - w2 - r2 + q2
+        # Q_theta = q1 + k1 theta'' + k2 phi'': the acceleration terms move to the left,
+        # so the theta row of the mass matrix becomes (m11 - k1, m12 - k2).
+        q1, q2, k1, k2 = fx.effect_forces(th, ph, thd, phd, s, c, sph, cph, G, F, F1, H, H1, w1, p)
+        b1 += q1
+        b2 += q2
+        m11e = m11 - k1
+        m12e = m12 - k2
+        det = m11e * m22 - m12e * m12
+        return (m22 * b1 - m12e * b2) / det, (m11e * b2 - m12 * b1) / det, dtorque
     det = m11 * m22 - m12 * m12
     return (m22 * b1 - m12 * b2) / det, (m11 * b2 - m12 * b1) / det, dtorque
 
@@ -144,8 +150,8 @@ def energy(y, p):
     ph = y[1]
     thd = y[2]
     phd = y[3]
-    m11, m12, m22, n11, n12, n21, G, F, F1 = inertia_terms(math.sin(th), math.cos(th), math.sin(ph),
-                                                            math.cos(ph), p)
+    m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(math.sin(th), math.cos(th), math.sin(ph),
+                                                                  math.cos(ph), p)
     T = 0.5 * (m11 * thd * thd + 2.0 * m12 * thd * phd + m22 * phd * phd)
     V = (p[A] / p[B]) * (p[B] - p[B1]) * p[M_B] * p[GRAV] * math.sin(th) - p[M] * p[GRAV] * p[R] * math.cos(ph)
     return T + V
@@ -158,7 +164,7 @@ def matrices(params: Params, theta: float, phi: float, theta_dot: float = 0.0, p
     """
     p, _ = pack(params.without_effects())
     s, c, sph, cph = math.sin(theta), math.cos(theta), math.sin(phi), math.cos(phi)
-    m11, m12, m22, n11, n12, n21, G, F, F1 = inertia_terms(s, c, sph, cph, p)
+    m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, p)
     w1, w2 = gravity(c, sph, p)
     r1, r2 = resistance(theta_dot, phi_dot, F, p)
     Mq = np.array([[m11, m12], [m12, m22]])

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _dop
 
-from model.effects import DELTA_PHI
+from model.effects import DELTA_PHI, DELTA_THETA, rest_angle
 from model.equations import accelerations, pack
 from model.errors import RigError
 from model.params import Params
@@ -248,6 +248,9 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
         io = 1
     t = t0
     h_abs = h_first
+    # Sections are where the crank encoder reads 2 pi k: the physical theta is
+    # 2 pi k - delta_theta when the theta-offset effect is on.
+    th_off = p[DELTA_THETA]
     # Integrate knot to knot, so that no step straddles a kink or jump of u(t).
     seg_end = t0
     k_knot = 0
@@ -313,8 +316,8 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
                 break
             nsteps += 1
             # Poincare section: theta crossing a multiple of 2 pi, either direction.
-            ka = math.floor(y[0] / TWO_PI)
-            kb = math.floor(y_new[0] / TWO_PI)
+            ka = math.floor((y[0] + th_off) / TWO_PI)
+            kb = math.floor((y_new[0] + th_off) / TWO_PI)
             crossed = want_events and ka != kb
             if crossed or (io < n_out and t0 + io * dt_out <= t_new):
                 _dense(t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd)
@@ -324,7 +327,7 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
                 kk = ka + 1 if up else ka
                 x_prev = 0.0
                 while (up and kk <= kb) or ((not up) and kk > kb):
-                    x = _crossing(Fd, y, TWO_PI * kk, x_prev, 1.0)
+                    x = _crossing(Fd, y, TWO_PI * kk - th_off, x_prev, 1.0)
                     x_prev = x
                     if n_ev == ev.shape[0]:
                         ev = _grow(ev, n_ev)
@@ -372,7 +375,8 @@ def _solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_e
 class Sections:
     """Poincare section points: the states where theta crosses 2 pi k (k in ``k``).
 
-    phi is what the pendulum encoder reports (rad, unwrapped); theta is exactly 2 pi k.
+    theta and phi are what the encoders report (rad, unwrapped; measurement
+    effects included), so theta is exactly 2 pi k; the speeds are physical.
     """
 
     t: np.ndarray
@@ -390,8 +394,8 @@ class Sections:
 class SimResult:
     """The result of :func:`simulate`, with named fields in SI units.
 
-    ``theta``, ``phi`` (rad, unwrapped; phi as the encoder reports it, so with
-    a phi-offset effect switched on it includes the offset), ``theta_dot``,
+    ``theta``, ``phi`` (rad, unwrapped; as the encoders report them, so with
+    the theta- or phi-offset effect switched on they include the offset), ``theta_dot``,
     ``phi_dot`` (rad/s) and ``voltage`` (V) are sampled at ``t`` (s).
     ``extra`` holds added states (the motor torque in N m for inductance),
     one column each. ``y_final`` is the physical state at ``t_final``: pass it
@@ -425,18 +429,30 @@ class SimResult:
         return self.status == STATUS_OK
 
 
-def initial_state(params: Params, y0=None) -> np.ndarray:
-    """The full state vector for ``y0`` (4 values: theta, phi in rad, theta_dot, phi_dot in rad/s).
+def initial_state(params: Params, y0=None, u_before_V: float = 0.0) -> np.ndarray:
+    """The full physical state vector for ``y0`` (theta, phi in rad, theta_dot, phi_dot in rad/s).
 
-    Extra states of effects start at 0 (no motor current before the voltage is applied).
-    None gives the paper's initial conditions.
+    None gives the paper's initial conditions: the crank pin at the bottom
+    (theta = -pi/2 rad), the pendulum hanging at rest (phi = 0, or alpha on a
+    tilted guide), all still. y0 is physical; for a state read from a recording
+    convert it first with ``model.effects.physical_state``. With the
+    motor-inductance effect, a 4-value y0 gets the torque the voltage just
+    before the start (``u_before_V``, V) drives at theta_dot: the electrical
+    transient has settled (0 for a run from rest at 0 V); 5 values set it.
     """
     n = pack(params)[1]
-    y = np.asarray(PAPER_Y0 if y0 is None else y0, dtype=np.float64).reshape(-1)
+    if y0 is None:
+        y0 = (PAPER_Y0[0], rest_angle(params), 0.0, 0.0)
+    y = np.asarray(y0, dtype=np.float64).reshape(-1)
     if y.shape[0] not in (4, n) or not np.all(np.isfinite(y)):
         raise RigError(f"must be 4 finite values (theta, phi in rad, theta_dot, phi_dot in rad/s), got {y0!r}",
                        field="y0")
-    return np.concatenate([y, np.zeros(n - y.shape[0])])
+    if y.shape[0] == n:
+        return y.copy()
+    extra = np.zeros(n - 4)
+    if n > 4:  # the motor torque of motor-inductance, settled: K_M u - C_O theta_dot
+        extra[0] = params.K_M * float(u_before_V) - params.C_O * y[2]
+    return np.concatenate([y, extra])
 
 
 def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float = PAPER_RATE_HZ,
@@ -446,7 +462,8 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
 
     params  -- the parameter set (``model.params.paper_params()`` for the paper's)
     u       -- input voltage: a float in V (a step at t = 0) or a VoltageProfile
-    y0      -- initial (theta, phi, theta_dot, phi_dot) in rad and rad/s; None: the paper's
+    y0      -- initial physical (theta, phi, theta_dot, phi_dot) in rad and rad/s; None: the
+               paper's (see :func:`initial_state`)
     t_span  -- (t0, t1) in s
     rate_hz -- output sampling rate in Hz (3.124 kHz, the rig's); 0 gives no samples,
                only the sections and the final state (fast, for transients)
@@ -457,10 +474,10 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     """
     profile = as_profile(u)
     p, n = pack(params)
-    y = initial_state(params, y0)
     t0, t1 = float(t_span[0]), float(t_span[1])
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
         raise RigError(f"must be (t0, t1) with t1 > t0, got {t_span!r}", field="t_span")
+    y = initial_state(params, y0, u_before_V=float(profile(np.nextafter(t0, -math.inf))) if n > 4 else 0.0)
     if not (rate_hz >= 0 and math.isfinite(rate_hz)):
         raise RigError(f"must be >= 0 Hz, got {rate_hz!r}", field="rate_hz")
     if not (rtol > 0 and atol > 0):
@@ -498,10 +515,11 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     ev = evs[0] if len(evs) == 1 else np.concatenate(evs, axis=0)
     t = t0 + np.arange(out.shape[1]) * dt_out
     dphi = p[DELTA_PHI]
+    dth = p[DELTA_THETA]
     sec = Sections(t=ev[:, 0].copy(), k=ev[:, 1].astype(np.int64), theta=ev[:, 2].copy(),
                    phi=ev[:, 3] + dphi, theta_dot=ev[:, 4].copy(), phi_dot=ev[:, 5].copy())
     return SimResult(
-        t=t, theta=out[0], phi=out[1] + dphi if dphi else out[1], theta_dot=out[2],
+        t=t, theta=out[0] + dth if dth else out[0], phi=out[1] + dphi if dphi else out[1], theta_dot=out[2],
         phi_dot=out[3], voltage=_voltages(t, kt, ku, profile.before_V), extra=out[4:], sections=sec, y_final=y_fin, t_final=float(t_fin), nfev=int(nfev),
         nsteps=int(nsteps), nreject=int(nrej), status=int(status), message=_MESSAGES[int(status)],
         params=params, profile=profile, y0=y, rtol=rtol, atol=atol, rate_hz=rate_hz)
