@@ -166,11 +166,13 @@ CATALOGUE: tuple[Effect, ...] = (
         name="theta-offset",
         summary="the crank encoder's zero is off by delta_theta (a measurement effect)",
         story=(
-            "The crank encoder reports theta + delta_theta: the recording's theta_0 = -pi/2 is not quite "
-            "the crank pin at the bottom. No force, but the slider's stroke, the rod's gravity and every "
+            "The crank encoder reports theta + delta_theta: a crank pin at the bottom reads -pi/2 + "
+            "delta_theta (or, if the acquisition sets the reading to -pi/2 at the start, the pin was at "
+            "-pi/2 - delta_theta). No force, but the slider's stroke, the rod's gravity and every "
             "angle-domain comparison are shifted against the recorded crank angle. An offset slider-crank "
-            "(the guide's line a distance e_s from O) looks the same to first order, delta_theta ~ e_s / b. "
-            "Typical 0.005-0.05 rad when the pin is put at the bottom by eye."),
+            "(the guide's line a distance e_s from O) moves the slider much the same way, |delta_theta| ~ "
+            "e_s / b to leading order in a/b. Typical 0.005-0.05 rad when the pin is put at the bottom by "
+            "eye."),
         params=(EffectParam("delta_theta", "rad", "offset of the crank encoder's zero", 0.02, -0.5, 0.5,
                             "linear", 0.0),),
         headline="delta_theta",
