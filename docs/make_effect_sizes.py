@@ -269,10 +269,16 @@ def main():
             raw = dict(phi=threshold(mags, row["rms_phi"], lv_phi), omega=threshold(mags, row["rms_omega"], lv_om))
             ref = dict(phi=threshold(mags, row["unabsorbed_phi"], lv_phi),
                        omega=threshold(mags, row["unabsorbed_omega"], lv_om))
-            for d in (raw, ref):
+            # conservative: the unabsorbed share kept at its value for the smallest magnitude (a
+            # nonlinear refit may take up part of what the linearised one leaves at larger ones)
+            s_phi = row["unabsorbed_phi"][0] / row["rms_phi"][0]
+            s_om = row["unabsorbed_omega"][0] / row["rms_omega"][0]
+            cons = dict(phi=threshold(mags, s_phi * np.asarray(row["rms_phi"]), lv_phi),
+                        omega=threshold(mags, s_om * np.asarray(row["rms_omega"]), lv_om))
+            for d in (raw, ref, cons):
                 both = [x for x in (d["phi"], d["omega"]) if x is not None]
                 d["either"] = min(both) if both else None
-            row["thresholds"][c] = dict(raw=raw, after_refit=ref)
+            row["thresholds"][c] = dict(raw=raw, after_refit=ref, conservative=cons)
         table[label] = row
         print(f"{label} at {list(mags)}:\n  rms phi {fmt_list(row['rms_phi'])} rad, omega_f "
               f"{fmt_list(row['rms_omega'])} rad/s\n  unabsorbed phi {fmt_list(row['unabsorbed_phi'])} rad, "
@@ -280,21 +286,26 @@ def main():
               f"{res_share[label]:.2f}")
 
     fmt = lambda x: "-" if x is None else f"{x:.1e}"  # noqa: E731
-    print("\n| effect | headline | at the typical magnitude: RMS phi, omega_f (unabsorbed) | 3x noise, 4096 counts: "
-          "raw phi / omega_f | after a refit | 2000 counts: raw | after a refit | residual column unabsorbed |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| effect | headline (unit) | typical: RMS phi, omega_f | 4096: raw | 4096: after a refit | 4096: "
+          "conservative | 2000: raw | 2000: after a refit | 2000: conservative |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for label, row in table.items():
         effect = next(e for e in CATALOGUE if e.name == row["effect"])
         t4, t2 = row["thresholds"][4096], row["thresholds"][2000]
         k = TYPICAL
+        pair = lambda d: f"{fmt(d['phi'])} / {fmt(d['omega'])}"  # noqa: E731
         print(f"| {label} | {effect.headline} ({effect.param(effect.headline).unit}) | "
-              f"{row['magnitudes'][k]:g}: {row['rms_phi'][k]:.1e} rad, {row['rms_omega'][k]:.1e} rad/s "
-              f"({row['unabsorbed_phi'][k]:.1e}, {row['unabsorbed_omega'][k]:.1e}) | "
-              f"{fmt(t4['raw']['phi'])} / {fmt(t4['raw']['omega'])} | "
-              f"{fmt(t4['after_refit']['phi'])} / {fmt(t4['after_refit']['omega'])} | "
-              f"{fmt(t2['raw']['phi'])} / {fmt(t2['raw']['omega'])} | "
-              f"{fmt(t2['after_refit']['phi'])} / {fmt(t2['after_refit']['omega'])} | "
-              f"{row['residual_unabsorbed']:.2f} |")
+              f"{row['magnitudes'][k]:g}: {row['rms_phi'][k]:.1e} rad, {row['rms_omega'][k]:.1e} rad/s | "
+              f"{pair(t4['raw'])} | {pair(t4['after_refit'])} | {pair(t4['conservative'])} | "
+              f"{pair(t2['raw'])} | {pair(t2['after_refit'])} | {pair(t2['conservative'])} |")
+    print("\n| effect | residual column outside the span | angle domain unabsorbed, phi / omega_f: smallest "
+          "magnitude -> typical |")
+    print("|---|---|---|")
+    for label, row in table.items():
+        sh = lambda i: (f"{row['unabsorbed_phi'][i] / row['rms_phi'][i]:.2f} / "  # noqa: E731
+                        f"{row['unabsorbed_omega'][i] / row['rms_omega'][i]:.2f}")
+        print(f"| {label} | {row['residual_unabsorbed']:.2f} | {sh(0)} ({row['magnitudes'][0]:g}) -> {sh(k)} "
+              f"({row['magnitudes'][k]:g}) |")
     labels = list(typical_unabsorbed)
     angle_overlap = {}
     for i, a in enumerate(labels):
