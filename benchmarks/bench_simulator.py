@@ -89,7 +89,7 @@ def effects_cost(p):
 
     t_base, rb = best_of(lambda: simulate(p, U0, t_span=(0, T), rate_hz=0), 10)
     per_eval = t_base / rb.nfev
-    print(f"effects at their typical magnitude, 60 s at u0 = {U0} V, no output (best of 5; paper's model "
+    print(f"effects at their typical magnitude, 60 s at u0 = {U0} V, no output (best of 10; paper's model "
           f"{per_eval * 1e9:.0f} ns per evaluation):")
     cases = [(e.name, p.with_effect(e.name)) for e in CATALOGUE]
     every = p
@@ -98,7 +98,7 @@ def effects_cost(p):
     cases.append(("all of them", every))
     for name, q in cases:
         simulate(q, U0, t_span=(0, 0.1), rate_hz=0)
-        t_e, re_ = best_of(lambda: simulate(q, U0, t_span=(0, T), rate_hz=0), 5)
+        t_e, re_ = best_of(lambda: simulate(q, U0, t_span=(0, T), rate_hz=0), 10)
         print(f"  {name:22s} {t_e * 1e3:8.2f} ms  {re_.nfev:8d} evaluations  {t_e / re_.nfev * 1e9:6.0f} ns "
               f"per evaluation ({t_e / re_.nfev / per_eval:4.2f}x)")
 

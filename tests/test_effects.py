@@ -19,10 +19,10 @@ from scipy.integrate import solve_ivp
 
 from benchmarks.python_model import make_rhs
 from model.effects import (CATALOGUE, measured_state, physical_state, rest_angle, slider_normal)
-from model.equations import derivative, energy, matrices, pack
+from model.equations import derivative, energy, inertia_terms, matrices, pack
 from model.integrate import PAPER_Y0, initial_state, simulate
 from model.params import load_params, paper_params, save_params
-from model.signatures import Motion, generalised_forces
+from model.signatures import Motion, generalised_forces, motion_from_result
 
 sp = pytest.importorskip("sympy")
 
@@ -347,7 +347,6 @@ def _slider_args(p, th, ph, thd, phd, thdd, phdd):
 
 def _code_normal_minus_static(p, th, ph, thd, phd, thdd, phdd, f_x):
     pk, _ = pack(p)
-    from model.equations import inertia_terms
     s, c, sph, cph = math.sin(th), math.cos(th), math.sin(ph), math.cos(ph)
     out = inertia_terms(s, c, sph, cph, pk)
     G, F, F1, H, H1 = out[6:]
@@ -400,7 +399,6 @@ def test_load_dependent_friction_solves_the_equations_with_its_own_normal_force(
 
 def test_the_slider_stays_on_its_guide_so_load_proportional_friction_dissipates(normal_force):
     """Along the paper's runs N > 0, so with mu_N = T_S / N_0 the dry friction mu_N N never adds energy."""
-    from model.signatures import motion_from_result
     N0 = (P.m_s + P.m + P.m_b * P.b1 / P.b) * P.g
     mu = P.T_S / N0
     q = P.with_effect("slider-load-friction", mu_N=mu)
