@@ -132,3 +132,23 @@ def test_every_effect_has_named_columns_of_the_right_shape(motion):
             v = s.values(0.5 * e.param(e.headline).default)
             assert set(v) == {p.key for p in e.params}
     assert math.isclose(np.abs(signature("crank-imbalance", P, motion).q_phi).max(), 0.0)
+
+
+@pytest.mark.parametrize("name", [e.name for e in CATALOGUE])
+def test_regressing_the_papers_residual_of_an_effects_motion_recovers_its_headline(name):
+    """The diagnosis's use: the rig (here the model with the effect at its typical magnitude) runs, the
+    paper's residual of what it records is regressed on the effect's columns, the headline comes back."""
+    effect = next(e for e in CATALOGUE if e.name == name)
+    q = P.with_effect(name)
+    values = q.effects[name]
+    mo = motion_from_result(simulate(q, u=-10.8, t_span=(0.0, 6.0), rate_hz=500.0))
+    keep = mo.t > 0.5
+    mo = Motion(*(getattr(mo, f)[keep] for f in
+                  ("t", "theta", "phi", "theta_dot", "phi_dot", "theta_ddot", "phi_ddot", "u")))
+    r = np.concatenate(residual(P, mo))
+    grid = {"air-drag": "r_a", "pivot-stribeck": "v_st"}.get(name)
+    sig = signature(name, P, mo, grid=None if grid is None else [values[grid]])
+    coef, *_ = np.linalg.lstsq(sig.matrix, r, rcond=None)
+    fitted = sig.values(coef if sig.kind == "components" else coef[0])
+    assert fitted[effect.headline] == pytest.approx(values[effect.headline], rel=0.02)
+    assert np.linalg.norm(r - sig.matrix @ coef) < 0.05 * np.linalg.norm(r)
