@@ -83,6 +83,32 @@ def main():
           f"{rows['scipy DOP853'][0] / default:.0f}x ({T / default:.0f} simulated s per wall s)")
     for method in ("RK45", "DOP853"):
         print(f"speed ratio, same method ({method}): {rows[f'scipy {method}'][0] / rows[f'compiled {method}'][0]:.0f}x")
+    effects_cost(p)
+
+
+def effects_cost(p):
+    """Each effect of the catalogue switched on alone (its typical magnitude), then all at once.
+
+    The runs differ in their trajectories, so the time per evaluation is the
+    figure to compare with the paper's model; an effect that is off must leave
+    the paper's model at its own cost.
+    """
+    from model.effects import CATALOGUE
+
+    t_base, rb = best_of(lambda: simulate(p, U0, t_span=(0, T), rate_hz=0), 10)
+    per_eval = t_base / rb.nfev
+    print(f"effects at their typical magnitude, 60 s at u0 = {U0} V, no output (best of 10; paper's model "
+          f"{per_eval * 1e9:.0f} ns per evaluation):")
+    cases = [(e.name, p.with_effect(e.name)) for e in CATALOGUE]
+    every = p
+    for e in CATALOGUE:
+        every = every.with_effect(e.name)
+    cases.append(("all of them", every))
+    for name, q in cases:
+        simulate(q, U0, t_span=(0, 0.1), rate_hz=0)
+        t_e, re_ = best_of(lambda: simulate(q, U0, t_span=(0, T), rate_hz=0), 10)
+        print(f"  {name:22s} {t_e * 1e3:8.2f} ms  {re_.nfev:8d} evaluations  {t_e / re_.nfev * 1e9:6.0f} ns "
+              f"per evaluation ({t_e / re_.nfev / per_eval:4.2f}x)")
 
 
 if __name__ == "__main__":
