@@ -556,11 +556,15 @@ class RecordingWriter:
         """The number of samples on disk."""
         return self._n_flushed
 
-    def close(self, status: str, stats: AcquisitionStats | None = None) -> Path:
+    def close(self, status: str, stats: AcquisitionStats | None = None, *, voltage_profile: str | None = None) -> Path:
         """Flush, set the final status (one of STATUSES), rename to path; returns path.
 
+        voltage_profile: if given, replaces the metadata's profile text (acquisition
+        knows the profile as applied only at the end; SWMR forbids changing it before).
         If path appeared meanwhile and force is off, RigError; the data stay in the partial file.
         """
+        if voltage_profile is not None and not isinstance(voltage_profile, str):
+            raise RigError("must be text", path=self.path, field="voltage_profile")
         if status not in STATUSES:
             raise RigError(f"must be one of {', '.join(STATUSES)}; got {status!r}", path=self.path,
                            field="status")
@@ -572,6 +576,8 @@ class RecordingWriter:
         # Attributes cannot change in SWMR mode, so the status is set after reopening normally.
         with h5py.File(self.partial_path, "r+", libver=_LIBVER) as f:
             f.attrs["status"] = status
+            if voltage_profile is not None:
+                f.attrs["voltage_profile"] = voltage_profile
         try:
             _publish(self.partial_path, self.path, self.force)
         except RigError as exc:

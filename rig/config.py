@@ -1,4 +1,4 @@
-"""The rig configuration, ``configs/rig.toml``: ports, encoders, supply limits.
+"""The rig configuration, ``configs/rig.toml``: ports, encoders, supply limits, run safety.
 
 One frozen dataclass per TOML table. ``load_rig_config`` checks every key (type,
 range, unknown keys, the link budget of the encoder's baud rate, limits that fit the
@@ -7,9 +7,10 @@ of encoder counts to radians lives here, in ``EncoderAxis``, and nowhere else.
 """
 from __future__ import annotations
 
+import json
 import math
 import tomllib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -105,16 +106,74 @@ class SupplyConfig:
 
 
 @dataclass(frozen=True)
+class AcquisitionConfig:
+    """How a run guards itself and its data (docs/acquisition.md); all times in s.
+
+    stall_timeout_s: no frame for this long (host time) ends the run as 'disconnected'.
+    flush_interval_s: the recording is flushed to disk at least this often (<= 0.5 s).
+    lead_in_s: device time recorded at 0 V before the voltage profile starts, so the
+        recording holds the initial state at rest.
+    supply_check_interval_s: how often the supply's error queue is polled during a run.
+    """
+
+    stall_timeout_s: float = 1.0
+    flush_interval_s: float = 0.25
+    lead_in_s: float = 0.5
+    supply_check_interval_s: float = 0.25
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """Everything in configs/rig.toml."""
 
     encoder: EncoderConfig
     supply: SupplyConfig
+    acquisition: AcquisitionConfig = AcquisitionConfig()
     source: str | None = None
 
     def to_dict(self) -> dict:
         """Plain values, for a recording's metadata."""
         return asdict(self)
+
+    def to_toml(self) -> str:
+        """The configuration as TOML that ``rig_config_from_toml`` reads back to an equal one."""
+        e, s, a = self.encoder, self.supply, self.acquisition
+        tables = [
+            ("encoder", {k: getattr(e, k) for k in ("port", "baud", "rate_hz", "hello_timeout_s", "reply_timeout_s")}),
+            ("encoder.theta", asdict(e.theta)),
+            ("encoder.phi", asdict(e.phi)),
+            ("supply", {k: getattr(s, k) for k in ("port", "baud", "polarity", "u_min_V", "u_max_V", "slew_V_per_s",
+                                                   "reply_timeout_s")}),
+            ("acquisition", asdict(a)),
+        ]
+        return toml_tables(tables)
+
+
+def toml_value(value) -> str:
+    """One TOML value: a string, bool, int, finite float or a list of them."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        if not math.isfinite(value):
+            raise ValueError(f"TOML has no place for {value!r} here")
+        return repr(float(value))
+    if isinstance(value, str):
+        return json.dumps(value)  # JSON string escapes are valid TOML basic-string escapes
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise TypeError(f"no TOML form for {type(value).__name__}")
+
+
+def toml_tables(tables) -> str:
+    """TOML text of (table name, {key: value}) pairs, in order."""
+    out = []
+    for name, values in tables:
+        out.append(f"[{name}]")
+        out += [f"{key} = {toml_value(v)}" for key, v in values.items()]
+        out.append("")
+    return "\n".join(out)
 
 
 class _Table:
@@ -180,10 +239,30 @@ def load_rig_config(path: str | Path) -> RigConfig:
         raise RigError("no such file", path=path) from None
     except tomllib.TOMLDecodeError as exc:
         raise RigError(f"not valid TOML: {exc}", path=path) from None
+    return rig_config_from_mapping(data, path)
+
+
+def rig_config_from_toml(text: str, source: str | None = None) -> RigConfig:
+    """A rig configuration from TOML text (e.g. a recording's ``config`` attribute).
+
+    Tables other than encoder, supply and acquisition (a recording's ``[run]``) are ignored.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"not valid TOML: {exc}", path=source) from None
+    return rig_config_from_mapping({k: v for k, v in data.items() if k in _TABLES}, source)
+
+
+_TABLES = ("encoder", "supply", "acquisition")
+
+
+def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
+    """Check a parsed rig configuration; RigError names the file and the key."""
     root = _Table(data, "", path)
-    unknown = sorted(set(data) - {"encoder", "supply"})
+    unknown = sorted(set(data) - set(_TABLES))
     if unknown:
-        raise root.error(unknown[0], "unknown table (the tables are encoder, supply)")
+        raise root.error(unknown[0], f"unknown table (the tables are {', '.join(_TABLES)})")
 
     e = root.table("encoder", ("port", "baud", "rate_hz", "hello_timeout_s", "reply_timeout_s", "theta", "phi"))
     baud = e.get("baud", int, 921600, check=_POSITIVE)
@@ -228,4 +307,17 @@ def load_rig_config(path: str | Path) -> RigConfig:
         reply_timeout_s=s.get("reply_timeout_s", float, 1.0, check=_POSITIVE),
         source=path,
     )
-    return RigConfig(encoder=encoder, supply=supply, source=path)
+
+    acquisition = AcquisitionConfig()
+    if "acquisition" in data:
+        a = root.table("acquisition", tuple(f.name for f in fields(AcquisitionConfig)))
+        d = AcquisitionConfig()
+        acquisition = AcquisitionConfig(
+            stall_timeout_s=a.get("stall_timeout_s", float, d.stall_timeout_s, check=_POSITIVE),
+            flush_interval_s=a.get("flush_interval_s", float, d.flush_interval_s,
+                                   check=(lambda v: 0 < v <= 0.5, "must be > 0 and <= 0.5 (docs/format.md)")),
+            lead_in_s=a.get("lead_in_s", float, d.lead_in_s, check=(lambda v: 0 <= v < math.inf, "must be >= 0")),
+            supply_check_interval_s=a.get("supply_check_interval_s", float, d.supply_check_interval_s,
+                                          check=_POSITIVE),
+        )
+    return RigConfig(encoder=encoder, supply=supply, acquisition=acquisition, source=path)

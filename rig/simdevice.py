@@ -251,6 +251,7 @@ class SimRig:
         self.stats = SimStats()
         self.voltage_log: list[tuple[float, float]] = [(0.0, 0.0)]  # (device time s, motor V) changes
         self.encoder_commands: list[str] = []
+        self.encoder_identity = ENCODER_IDENTITY
         self.error: BaseException | None = None  # an exception that stopped the engine
         self._rng = np.random.default_rng(faults.seed)
         self._enc_m, self._enc_s, self.encoder_path = _open_pty()
@@ -378,9 +379,9 @@ class SimRig:
 
     def _encoder_command(self, text: str, now: float) -> bytes:
         if text == "HELLO":
-            return encode_hello(ENCODER_IDENTITY)
+            return encode_hello(self.encoder_identity)
         if text == "*IDN?":
-            return encode_reply(ENCODER_IDENTITY)
+            return encode_reply(self.encoder_identity)
         if text == "RES?":
             return encode_reply(f"{self.theta_axis.counts_per_rev},{self.phi_axis.counts_per_rev}")
         if text == "TICK?":
@@ -450,9 +451,15 @@ class SimRig:
             self._send_samples(k[keep], t[keep], theta[keep], phi[keep])
 
     def _send_samples(self, k, t, theta, phi) -> None:
-        """Encode the samples as frames, with the faults, into the transmit backlog."""
+        """The plant's samples (index k, device time t in s, angles in rad) as frames."""
         if len(k) == 0:
             return
+        ticks = self.tick_start + np.round(t * self.tick_hz).astype(np.int64)
+        self._send_frames(k - self._stream_k0, t, ticks, self.theta_axis.to_counts(theta), self.phi_axis.to_counts(phi))
+
+    def _send_frames(self, seq, t, ticks, theta_counts, phi_counts) -> None:
+        """Encode frames (device time t in s for the faults), with the faults, into the transmit backlog."""
+        k = seq
         f = self.faults
         t_rel = t - self._first_start_s
         sent = np.ones(len(k), dtype=bool)
@@ -475,10 +482,7 @@ class SimRig:
         self.stats.frames_corrupted += int(corrupt.sum())
         self.stats.frames_sent += int((sent & ~corrupt).sum())
         crc_xor = np.where(corrupt, self._rng.integers(1, 2**32, len(k), dtype=np.uint32), 0).astype(np.uint32)
-        ticks = self.tick_start + np.round(t * self.tick_hz).astype(np.int64)
-        wire = encode_samples(
-            k - self._stream_k0, ticks, self.theta_axis.to_counts(theta), self.phi_axis.to_counts(phi), crc_xor=crc_xor
-        )
+        wire = encode_samples(seq, ticks, theta_counts, phi_counts, crc_xor=crc_xor)
         if not garbage.any():
             self._backlog += wire[sent].tobytes()
             return
@@ -551,3 +555,154 @@ def sim_rig_from_files(params_path=None, config_path=None, *, speed: float = 1.0
         kw = dict(theta_axis=cfg.encoder.theta, phi_axis=cfg.encoder.phi, rate_hz=cfg.encoder.rate_hz,
                   baud=cfg.encoder.baud, polarity=cfg.supply.polarity)
     return SimRig(ModelPlant(params), speed=speed, faults=faults, **kw)
+
+
+# ------------------------------------------------------------------ in a child process
+
+
+@dataclass(frozen=True)
+class SimState:
+    """A snapshot of a simulated rig, as ``SimRigProcess.state()`` returns it.
+
+    voltage_log: (device time s, motor V) from which each voltage was applied;
+    setpoint_V, output, tripped: the simulated supply now; motor_voltage_V: what the
+    motor gets now (0 with the output off); tick_start, tick_hz: the encoder's clock.
+    """
+
+    voltage_log: tuple[tuple[float, float], ...]
+    stats: SimStats
+    setpoint_V: float
+    output: bool
+    tripped: bool
+    motor_voltage_V: float
+    tick_start: int
+    tick_hz: int
+    supply_commands: tuple[str, ...]
+    encoder_commands: tuple[str, ...]
+
+    def voltage_profile(self):
+        """The motor voltage the plant got, as a model.voltage.VoltageProfile (device time)."""
+        from model.voltage import VoltageProfile
+
+        times, volts = zip(*self.voltage_log)
+        return VoltageProfile.steps(times, volts)
+
+    def sample_time_s(self, ticks) -> np.ndarray:
+        """Device time (s) of samples from their unwrapped ticks (see SimRig.sample_time_s)."""
+        ticks = np.asarray(ticks, dtype=np.int64)
+        if ticks.size == 0:
+            return np.zeros(0)
+        first = (int(ticks.flat[0]) - self.tick_start) % TICK_MOD
+        return (first + (ticks - ticks.flat[0])) / self.tick_hz
+
+
+def sim_state(sim: SimRig) -> SimState:
+    """A snapshot of ``sim`` (its lists copied)."""
+    sup = sim.supply
+    return SimState(tuple(sim.voltage_log), SimStats(**vars(sim.stats)), sup.setpoint_V, sup.output, sup.tripped,
+                    sup.motor_voltage_V, sim.tick_start, sim.tick_hz, tuple(sup.commands), tuple(sim.encoder_commands))
+
+
+def _child_main(conn, params_toml: str, rig_kw: dict) -> None:
+    """Body of the child process of SimRigProcess: serve until told to stop or the parent is gone."""
+    import signal
+    import tomllib
+
+    from model.params import params_from_mapping
+
+    # A Ctrl-C in the terminal reaches the whole process group; the simulated rig, like
+    # the hardware, must keep running while the host shuts down safely.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        sim = SimRig(ModelPlant(params_from_mapping(tomllib.loads(params_toml))), **rig_kw)
+    except BaseException as exc:  # reported to the parent as text
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    with sim:
+        conn.send(("ready", (sim.encoder_path, sim.supply_path)))
+        while sim.error is None:
+            try:
+                if not conn.poll(0.2):
+                    continue
+                request = conn.recv()
+            except (EOFError, OSError):  # the parent died: stop, as a rig would when unplugged
+                return
+            if request == "state":
+                conn.send(("state", sim_state(sim)))
+            else:
+                break
+        if sim.error is not None:
+            conn.send(("error", f"the simulated rig failed: {sim.error!r}"))
+
+
+class SimRigProcess:
+    """The simulated rig running the model in a child process; ``encoder_path``, ``supply_path``.
+
+    Its CPU is not the host's, it keeps running through the host's Ctrl-C (it ignores
+    SIGINT), and it stops when told or when the host process dies. params: a
+    model.params.Params (None: the paper's); the keywords are SimRig's (axes, rate_hz,
+    speed, faults, ...). ``state()`` returns a SimState.
+    """
+
+    START_TIMEOUT_S = 60.0  # a fresh machine compiles the integrator first
+
+    def __init__(self, params=None, **rig_kw):
+        from model.params import paper_params, params_to_toml
+
+        self._params_toml = params_to_toml(paper_params() if params is None else params)
+        self._rig_kw = rig_kw
+        self._proc = None
+        self._conn = None
+        self.encoder_path = self.supply_path = None
+
+    def start(self) -> SimRigProcess:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # no fork of a process that may run threads
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_child_main, args=(child, self._params_toml, self._rig_kw),
+                                 name="sim-rig", daemon=True)
+        self._proc.start()
+        child.close()
+        kind, value = self._receive(self.START_TIMEOUT_S)
+        if kind != "ready":
+            self.stop()
+            raise RuntimeError(f"the simulated rig did not start: {value}")
+        self.encoder_path, self.supply_path = value
+        return self
+
+    def state(self, timeout_s: float = 5.0) -> SimState:
+        """A snapshot of the simulated rig now."""
+        self._conn.send("state")
+        kind, value = self._receive(timeout_s)
+        if kind != "state":
+            raise RuntimeError(f"the simulated rig failed: {value}")
+        return value
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        try:
+            self._conn.send("stop")
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+        self._conn.close()
+        self._proc = None
+
+    def _receive(self, timeout_s: float):
+        if not self._conn.poll(timeout_s):
+            return "error", f"no answer within {timeout_s:g} s"
+        try:
+            return self._conn.recv()
+        except EOFError:
+            return "error", "the child process ended"
+
+    def __enter__(self) -> SimRigProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
