@@ -18,9 +18,11 @@ recording and its recovery from the raw log are identical.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -438,7 +440,7 @@ class _Run:
         except BaseException as exc:  # noqa: BLE001 -- any failure must end in the safe state
             status, message, error = "error", f"{type(exc).__name__}: {exc}", exc
         guard.shutting_down = True
-        if notify:
+        if notify and status != "complete":
             notify(f"stopping ({status}{': ' + message if message else ''}); setting 0 V and switching the output off")
         return self._shutdown(status, message, error, guard)
 
@@ -681,10 +683,10 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
     and the simulated rig's final SimState (None if it could not be read).
     """
     from model.params import paper_params, params_to_toml, write_text_atomic
-    from rig.simdevice import Faults, SimRigProcess
+    from rig.simdevice import Faults
 
-    faults = Faults() if faults is None else faults
     params = paper_params() if params is None else params
+    faults = Faults() if faults is None else faults
     check_plan(cfg, profile, duration_s)
     check_outputs(out, force, (truth_path(out),))
     params_toml = params_to_toml(params)
@@ -692,11 +694,7 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
                                       "params": "recorded in the params attribute" if reveal_params else
                                       "hidden (see the ground-truth file of the run)",
                                       "faults": _faults_text(faults)})])
-    sim = SimRigProcess(params, theta_axis=cfg.encoder.theta, phi_axis=cfg.encoder.phi, rate_hz=cfg.encoder.rate_hz,
-                        baud=cfg.encoder.baud, polarity=cfg.supply.polarity, speed=speed, faults=faults)
-    with sim:
-        sim_cfg = replace(cfg, encoder=replace(cfg.encoder, port=sim.encoder_path),
-                          supply=replace(cfg.supply, port=sim.supply_path))
+    with simulated_rig(cfg, params, speed=speed, faults=faults) as (sim, sim_cfg):
         result = acquire(sim_cfg, profile, duration_s, out, force=force, source="simulated",
                          params_toml=params_toml if reveal_params else "", notes_toml=notes, **acquire_kw)
         try:
@@ -705,7 +703,26 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
             state = None
     if state is not None:
         write_text_atomic(truth_path(out), _truth_toml(state, params_toml, speed, faults, result))
+        os.chmod(truth_path(out), 0o644)
     return result, state
+
+
+@contextmanager
+def simulated_rig(cfg: RigConfig, params=None, *, speed: float = 1.0, faults=None):
+    """The simulated rig in a child process, with cfg's encoders, rate, baud and polarity.
+
+    Yields (SimRigProcess, cfg with the simulated rig's ports); stops it on exit.
+    """
+    from rig.simdevice import Faults, SimRigProcess
+
+    if not speed > 0:
+        raise RigError(f"must be > 0, got {speed!r}", field="--speed")
+    sim = SimRigProcess(params, theta_axis=cfg.encoder.theta, phi_axis=cfg.encoder.phi, rate_hz=cfg.encoder.rate_hz,
+                        baud=cfg.encoder.baud, polarity=cfg.supply.polarity, speed=speed,
+                        faults=Faults() if faults is None else faults)
+    with sim:
+        yield sim, replace(cfg, encoder=replace(cfg.encoder, port=sim.encoder_path),
+                           supply=replace(cfg.supply, port=sim.supply_path))
 
 
 def _faults_text(faults) -> str:

@@ -1,6 +1,7 @@
 """The `rig` command line: one thin command per job, each calling one library function."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 from functools import wraps
@@ -143,6 +144,130 @@ def sim_device(
         sys.stdout.flush()
         try:
             while sim.error is None:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+
+
+def _stderr_line(text: str) -> None:
+    """One line on stderr with os.write: safe from a signal handler."""
+    os.write(2, (text + "\n").encode(errors="replace"))
+
+
+@app.command("acquire")
+@user_errors
+def acquire_cmd(
+    out: Path = typer.Option(..., "--out", help="HDF5 recording to write; its raw log goes beside it (OUT.raw)."),
+    config: Path = typer.Option(Path("configs/rig.toml"), "--config", help="Rig config: ports, encoders, limits."),
+    voltage: float = typer.Option(-9.0, "--voltage", help="Step voltage in V (ignored with --profile)."),
+    profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (configs/profiles/)."),
+    duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing recording and raw log."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Check config, profile and devices; switch nothing on."),
+    sim: bool = typer.Option(False, "--sim", help="Use the built-in simulated rig (no ports needed)."),
+    params: Optional[Path] = typer.Option(None, "--params", help="With --sim: the simulated rig's parameter TOML "
+                                          "(may switch on effects of model/effects.py)."),
+    speed: float = typer.Option(1.0, "--speed", help="With --sim: device time per wall time."),
+    reveal_params: bool = typer.Option(False, "--reveal-params", help="With --sim: record the parameters in the "
+                                       "recording (default: kept out, in OUT.truth.toml)."),
+):
+    """Record a run: supply on, voltage profile, both encoders; then 0 V and output off."""
+    import signal
+    import traceback
+
+    from model.voltage import VoltageProfile, load_profile
+    from rig import acquire as acq
+    from rig.config import load_rig_config
+    from rig.live import LiveDisplay
+
+    if not sim and (params is not None or reveal_params or speed != 1.0):
+        raise RigError("--params, --speed and --reveal-params apply only with --sim", field="--sim")
+    cfg = load_rig_config(config)
+    u = load_profile(profile) if profile is not None else VoltageProfile.step(voltage)
+    p = load_params_option(params) if sim else None
+    if dry_run:
+        if sim:
+            with acq.simulated_rig(cfg, p, speed=speed) as (_, sim_cfg):
+                report = acq.dry_run(sim_cfg, u, duration, out, force=force, extra_outputs=(acq.truth_path(out),))
+        else:
+            report = acq.dry_run(cfg, u, duration, out, force=force)
+        plan = report.plan
+        typer.echo(f"config {config}: ok; profile {plan.profile.min_V:g} .. {plan.profile.max_V:g} V within "
+                   f"{cfg.supply.u_min_V:g} .. {cfg.supply.u_max_V:g} V; {plan.lead_in_s:g} s lead-in + "
+                   f"{plan.duration_s:g} s")
+        typer.echo(f"encoder: {report.encoder.identity} (protocol {report.encoder.version[0]}."
+                   f"{report.encoder.version[1]}, {report.encoder.counts_per_rev[0]}/{report.encoder.counts_per_rev[1]}"
+                   f" counts/rev, {report.encoder.rate_hz:g} Hz)")
+        typer.echo(f"supply:  {report.supply_identity}")
+        typer.echo("dry run: nothing was switched on")
+        return
+    typer.echo(f"recording to {out} (raw log {acq.rawlog_path(out)}); Ctrl-C stops safely")
+    sys.stdout.flush()
+    kw = dict(force=force, notify=_stderr_line, restore_signals=False)
+    state = None
+    try:
+        with LiveDisplay() as display:
+            if sim:
+                result, state = acq.acquire_sim(cfg, u, duration, out, params=p, speed=speed,
+                                                reveal_params=reveal_params, on_status=display, **kw)
+            else:
+                result = acq.acquire(cfg, u, duration, out, on_status=display, **kw)
+    except KeyboardInterrupt:
+        _stderr_line("interrupted before anything was switched on")
+        raise typer.Exit(code=acq.EXIT_CODES["interrupted"])
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run is over: let the report finish
+    s = result.stats
+    typer.echo(f"{result.status}: {result.n_samples} samples, {s.lost_frames} frames lost in {s.gaps} gaps, "
+               f"{s.crc_failures} CRC failures, {result.counts.garbage_bytes} garbage bytes -> {result.path}")
+    if state is not None:
+        typer.echo(f"simulated supply at the end: {state.motor_voltage_V:.3f} V at the motor, setpoint "
+                   f"{state.setpoint_V:.3f} V, output {'on' if state.output else 'off'}; ground truth in "
+                   f"{acq.truth_path(out)}")
+    if result.exit_code:
+        if result.error is not None and not isinstance(result.error, RigError):
+            traceback.print_exception(result.error)
+        typer.secho(f"{result.status}: {result.message}", fg=typer.colors.RED, err=True)
+        typer.secho(f"the supply is {'at 0 V, output off' if result.supply_safe else 'NOT CONFIRMED SAFE'}",
+                    fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=result.exit_code)
+
+
+@app.command("recover")
+@user_errors
+def recover_cmd(
+    rawlog: Path = typer.Argument(..., help="Raw log of a run (OUT.raw)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Recording to write (default: the raw log's name "
+                                       "without .raw)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing recording."),
+):
+    """Rebuild the recording of a run from its raw log (after a crash, a kill, a full disk)."""
+    from rig.acquire import recover
+
+    r = recover(rawlog, out, force=force)
+    how = "the run's end is in the log" if r.ended else "the log has no end: the run died"
+    torn = f"; {r.torn_bytes} bytes of a cut last record ignored" if r.torn_bytes else ""
+    typer.echo(f"wrote {r.path}: {r.n_samples} samples, status {r.status} ({how}){torn}")
+
+
+@app.command("replay")
+@user_errors
+def replay_cmd(
+    recording: Path = typer.Argument(..., help="HDF5 recording to serve."),
+    speed: float = typer.Option(1.0, help="Replay time per wall time (1 = the recorded rate)."),
+    config: Optional[Path] = typer.Option(None, help="Rig config: encoder axes for a recording without counts, "
+                                          "baud rate."),
+):
+    """Serve a recording on a pseudo-terminal as the encoder device (and a simulated supply) until Ctrl-C."""
+    from rig.replay import replay_rig_from_file
+
+    rig = replay_rig_from_file(recording, config, speed=speed)
+    with rig:
+        typer.echo(f"encoder: {rig.encoder_path}")
+        typer.echo(f"supply:  {rig.supply_path}")
+        typer.echo(f"replaying {rig.n_samples} samples at {rig.rate_hz:g} Hz x {speed:g} after START")
+        sys.stdout.flush()
+        try:
+            while rig.error is None:
                 time.sleep(0.2)
         except KeyboardInterrupt:
             pass

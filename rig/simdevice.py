@@ -522,11 +522,23 @@ class SimRig:
             self.supply.trip()
             self.stats.supply_tripped = True
 
+    DRAINED_S = 0.05  # the host port must look empty this long before the simulated cable is pulled
+
     def _disconnect_encoder(self) -> None:
         """Close the encoder's pseudo-terminal once the host has read what was sent."""
+        # FIONREAD counts only what the line discipline holds; bytes written to the master
+        # pass through the kernel's flip buffer, pushed on by a worker thread, so a single
+        # zero can be read while bytes are still on their way (and the hangup discards them).
         deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline and (self._backlog or _unread_bytes(self._enc_s) > 0):
+        empty_since = None
+        while time.monotonic() < deadline:
             self._flush()
+            if self._backlog or _unread_bytes(self._enc_s) > 0:
+                empty_since = None
+            elif empty_since is None:
+                empty_since = time.monotonic()
+            elif time.monotonic() - empty_since >= self.DRAINED_S:
+                break
             time.sleep(0.002)
         for fd in (self._enc_m, self._enc_s):
             os.close(fd)
