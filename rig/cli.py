@@ -158,7 +158,8 @@ def _stderr_line(text: str) -> None:
 @user_errors
 def acquire_cmd(
     out: Path = typer.Option(..., "--out", help="HDF5 recording to write; its raw log goes beside it (OUT.raw)."),
-    config: Path = typer.Option(Path("configs/rig.toml"), "--config", help="Rig config: ports, encoders, limits."),
+    config: Optional[Path] = typer.Option(None, "--config", help="Rig config: ports, encoders, limits "
+                                          "(default: configs/rig.toml here, else the shipped one)."),
     voltage: float = typer.Option(-9.0, "--voltage", help="Step voltage in V (ignored with --profile)."),
     profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (configs/profiles/)."),
     duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
@@ -182,6 +183,9 @@ def acquire_cmd(
 
     if not sim and (params is not None or reveal_params or speed != 1.0):
         raise RigError("--params, --speed and --reveal-params apply only with --sim", field="--sim")
+    if config is None:
+        here = Path("configs") / "rig.toml"
+        config = here if here.exists() else Path(__file__).resolve().parents[1] / "configs" / "rig.toml"
     cfg = load_rig_config(config)
     u = load_profile(profile) if profile is not None else VoltageProfile.step(voltage)
     p = load_params_option(params) if sim else None

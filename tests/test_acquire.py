@@ -192,6 +192,27 @@ def test_acquire_sim_keeps_a_hidden_effect_out_of_the_recording(tmp_path):
     assert np.max(np.abs(rec.theta_rad - np.interp(t_dev, ref.t, ref.theta))) > 10 * AXIS.resolution_rad
 
 
+def test_a_ramp_profile_from_toml_is_followed_in_device_time(tmp_path):
+    from model.voltage import load_profile
+
+    (tmp_path / "ramp.toml").write_text('kind = "ramp"\nu_start_V = -2.0\nu_end_V = -6.0\n'
+                                        't_start_s = 0.3\nt_end_s = 1.3\n')
+    profile = load_profile(tmp_path / "ramp.toml")
+    with sim_rig(speed=2.0) as sim:
+        result = acquire(rig_cfg(sim), profile, 1.6, tmp_path / "run.h5")
+    rec = read_recording(result.path)
+    lead = BASE.acquisition.lead_in_s
+    target = np.array([0.0 if t < lead else profile(t - lead) for t in rec.time_s])
+    # the setpoint trails a 4 V/s ramp by at most one command interval: a loop turn (a read
+    # interval of wall time, or the read timeout) times the speed
+    ramp = (rec.time_s > lead + 0.3 + 2.0 / BASE.supply.slew_V_per_s + 0.1) & (rec.time_s < lead + 1.3)
+    assert ramp.sum() > 0.7 * RATE  # most of the ramp
+    assert np.max(np.abs(rec.voltage_V[ramp] - target[ramp])) <= 4.0 * 0.06 * sim.speed + 0.001
+    hold = (rec.time_s > lead + 1.4) & (rec.time_s < lead + 1.6)
+    assert np.all(rec.voltage_V[hold] == -6.0) and np.all(rec.voltage_V[rec.time_s < lead] == 0.0)
+    assert np.all(rec.voltage_V <= 0.0) and rec.voltage_V.min() == -6.0  # never beyond the profile
+
+
 # ------------------------------------------------------------------ faults
 
 
