@@ -273,6 +273,20 @@ def test_a_supply_error_stops_the_run_safely(tmp_path):
     assert rec.meta.status == "error" and rec.time_s[-1] < 3.0  # stopped soon after the trip, not at 10 s
 
 
+def test_any_exception_during_the_run_ends_in_the_safe_state(tmp_path):
+    def broken_display(status):
+        if status.elapsed_s > 0.8:
+            raise ZeroDivisionError("a bug in the display")
+
+    with sim_rig(speed=2.0) as sim:
+        result = acquire(rig_cfg(sim), VoltageProfile.step(-6.0), 10.0, tmp_path / "run.h5", on_status=broken_display)
+        assert_supply_safe(sim)
+    assert result.status == "error" and isinstance(result.error, ZeroDivisionError)
+    assert result.message == "ZeroDivisionError: a bug in the display" and result.exit_code != 0
+    rec = read_recording(result.path)
+    assert rec.meta.status == "error" and len(rec) == sim.stats.frames_sent
+
+
 def _wait_for(predicate, timeout_s: float, what: str):
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -536,8 +550,11 @@ def test_the_live_display_shows_the_run():
 def test_a_full_length_run_at_3124_hz_in_real_time(tmp_path):
     params = paper_params()
     out = tmp_path / "run.h5"
+    # A regular regime (period 1, paper Sect. 4): at -9 V the motion is chaotic, and the
+    # simulated rig's block-by-block integration (differences of 1e-8 rad) parts from a
+    # one-piece simulation after about 10 s, whatever the acquisition does.
     with sim_rig(ModelPlant(params), speed=1.0) as sim:
-        result = acquire(rig_cfg(sim), VoltageProfile.step(-9.0), 60.0, out)
+        result = acquire(rig_cfg(sim), VoltageProfile.step(-8.25), 60.0, out)
         profile = sim.voltage_profile()
         assert_supply_safe(sim)
     assert result.status == "complete"
