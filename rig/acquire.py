@@ -34,7 +34,7 @@ from model.voltage import VoltageProfile
 from pipeline.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
                                 RecordingMeta, RecordingWriter, software_version, utc_now, write_recording)
 from rig.config import EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
-from rig.devices import DeviceError, Disconnected, EncoderDevice, EncoderInfo, Supply, SupplyError
+from rig.devices import DeviceError, Disconnected, EncoderDevice, EncoderInfo, Supply
 from rig.protocol import Counts, FrameParser, Frames
 from rig.rawlog import CHUNK, EVENT, RawLogWriter, read_rawlog
 
@@ -431,9 +431,7 @@ class _Run:
             status, message = self._loop(guard, on_status)
         except Disconnected as exc:
             status, message = "disconnected", str(exc)
-        except SupplyError as exc:
-            status, message = "error", str(exc)
-        except DeviceError as exc:
+        except DeviceError as exc:  # a supply error (SupplyError), a device that answered wrongly
             status, message = "error", str(exc)
         except KeyboardInterrupt:  # only when the guard could not be installed (not the main thread)
             status, message = "interrupted", "stopped by KeyboardInterrupt"
@@ -720,9 +718,15 @@ def simulated_rig(cfg: RigConfig, params=None, *, speed: float = 1.0, faults=Non
     sim = SimRigProcess(params, theta_axis=cfg.encoder.theta, phi_axis=cfg.encoder.phi, rate_hz=cfg.encoder.rate_hz,
                         baud=cfg.encoder.baud, polarity=cfg.supply.polarity, speed=speed,
                         faults=Faults() if faults is None else faults)
-    with sim:
+    try:
+        sim.start()
+    except RuntimeError as exc:
+        raise RigError(str(exc), field="--sim") from None
+    try:
         yield sim, replace(cfg, encoder=replace(cfg.encoder, port=sim.encoder_path),
                            supply=replace(cfg.supply, port=sim.supply_path))
+    finally:
+        sim.stop()
 
 
 def _faults_text(faults) -> str:
