@@ -40,8 +40,14 @@ class EncoderAxis:
         return 2 * math.pi / self.counts_per_rev
 
     def to_rad(self, counts) -> np.ndarray:
-        """Angle in rad of (unwrapped) counts; unwrapped counts give an unwrapped angle."""
-        return self.direction * np.asarray(counts, dtype=np.float64) * self.resolution_rad - self.zero_offset_rad
+        """Angle in rad of (unwrapped) counts, read at the middle of the count.
+
+        A count c means the angle lies in [c, c + 1) steps, so c + 1/2 is the
+        unbiased reading; c itself would put every recorded angle half a count
+        low, which the diagnosis would find as an encoder offset.
+        """
+        return (self.direction * (np.asarray(counts, dtype=np.float64) + 0.5) * self.resolution_rad
+                - self.zero_offset_rad)
 
     def to_counts(self, angle_rad) -> np.ndarray:
         """The counts an ideal incremental encoder shows at ``angle_rad``, int64.

@@ -484,9 +484,9 @@ def test_rig_replay_serves_a_simulation_without_counts(tmp_path):
     again = read_recording(result.path)
     assert result.status == "complete" and len(again) == len(sim_rec)
     assert np.max(np.abs(again.time_s - sim_rec.time_s)) <= 0.5e-6  # the recorded times, to a tick
-    # the angles, converted with the config's resolution and back: within one count
-    assert np.all((sim_rec.theta_rad - again.theta_rad >= 0) & (sim_rec.theta_rad - again.theta_rad < AXIS.resolution_rad))
-    assert np.max(np.abs(sim_rec.phi_rad - again.phi_rad)) < AXIS.resolution_rad
+    # the angles, converted with the config's resolution and back, read at mid-count: within half a count
+    assert np.max(np.abs(sim_rec.theta_rad - again.theta_rad)) <= AXIS.resolution_rad / 2 * (1 + 1e-9)
+    assert np.max(np.abs(sim_rec.phi_rad - again.phi_rad)) <= AXIS.resolution_rad / 2 * (1 + 1e-9)
 
 
 def test_the_raw_log_survives_a_torn_last_record_and_refuses_other_files(tmp_path):

@@ -58,16 +58,16 @@ def test_broken_toml_and_missing_file(tmp_path):
 
 def test_counts_to_radians():
     axis = EncoderAxis(counts_per_rev=4000, direction=-1, zero_offset_rad=0.25)
-    assert axis.to_rad(0) == -0.25
-    assert axis.to_rad(-1000) == pytest.approx(math.pi / 2 - 0.25)  # a quarter turn the other way
+    half = axis.resolution_rad / 2
+    assert axis.to_rad(0) == pytest.approx(-half - 0.25)  # count 0 spans [0, 1) steps: read at its middle
+    assert axis.to_rad(-1000) == pytest.approx(math.pi / 2 - half - 0.25)  # a quarter turn the other way
     angles = np.linspace(-30, 30, 10001)  # several turns: theta is unwrapped
     for ax in (axis, EncoderAxis(4000, direction=1, zero_offset_rad=-0.1)):
         err = angles - ax.to_rad(ax.to_counts(angles))
-        # a counter steps at each edge: the reading is the edge last passed
-        if ax.direction == 1:
-            assert np.all((err >= -1e-12) & (err < ax.resolution_rad))
-        else:
-            assert np.all((err <= 1e-12) & (err > -ax.resolution_rad))
+        # a counter steps at each edge; read at the middle of the count the error is at most half
+        # a count and averages to zero
+        assert np.max(np.abs(err)) <= half * (1 + 1e-9)
+        assert abs(np.mean(err)) < 0.02 * half
 
 
 def test_supply_limits_and_polarity(tmp_path):
