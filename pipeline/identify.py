@@ -36,6 +36,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from model.effects import physical_state
 from model.errors import RigError
 from model.integrate import simulate_batch
 from model.params import Params, params_to_toml
@@ -55,11 +56,9 @@ from pipeline.signals import AngleSeries, angle_series
 class Run:
     """A recording prepared for the fit.
 
-    ``initial`` is (theta in rad, phi in rad, theta_dot, phi_dot in rad/s).
-    With ``initial_rule == "meta.initial"`` phi is the physical angle the
-    simulator was (or the rig says it was) started from; with the
-    first-sample rule it is what the encoder read, so the physical start is
-    that minus a fitted encoder offset (:meth:`y0`).
+    ``initial`` is (theta in rad, phi in rad, theta_dot, phi_dot in rad/s) as
+    the encoders read it, from ``meta.initial`` or the first sample; the
+    physical start under a parameter set is :meth:`y0`.
     """
 
     source: str
@@ -79,11 +78,13 @@ class Run:
         return float(self.recording.time_s[-1])
 
     def y0(self, params: Params) -> tuple[float, float, float, float]:
-        """The physical initial state of the simulation under ``params``."""
-        theta, phi, theta_dot, phi_dot = self.initial
-        if self.initial_rule != "meta.initial" and "phi-offset" in params.effects:
-            phi -= params.effects["phi-offset"]["delta_phi"]  # the encoder read phi + delta_phi
-        return theta, phi, theta_dot, phi_dot
+        """The physical initial state of the simulation under ``params``.
+
+        ``initial`` is what the encoders read (docs/format.md), so an encoder
+        offset of ``params`` is taken off: a run started hanging at rest reads
+        phi = delta_phi with a phi-offset, and starts physically at 0.
+        """
+        return tuple(float(v) for v in physical_state(params, self.initial))
 
     def job(self, params: Params, t_span, *, rtol: float, atol: float, y0=None,
             max_steps_per_s: float = 5000.0, sections: bool = False) -> dict:

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from model.effects import measured_state
 from model.integrate import PAPER_RATE_HZ, SimResult, simulate
 from model.params import Params, params_to_toml
 from model.voltage import VoltageProfile, as_profile
@@ -35,9 +36,8 @@ def recording_from_simulation(res: SimResult, encoder: EncoderResolution | None 
                               hide_model: bool = False) -> Recording:
     """The simulation as a recording; with ``encoder``, theta and phi quantised to its counts.
 
-    The metadata carry the voltage profile (JSON) and, unless ``hide_model``,
-    the parameter set (TOML) and the physical initial state given to the
-    simulator. With ``hide_model`` the recording looks like one from the rig:
+    The metadata carry the voltage profile (JSON), the initial state as the
+    encoders read it and, unless ``hide_model``, the parameter set (TOML). With ``hide_model`` the recording looks like one from the rig:
     no parameters, and the initial state as the encoders read it (the first
     sample's angles, the velocities the run was started with), so that a
     diagnosis tried on it learns nothing but what the data say.
@@ -50,10 +50,12 @@ def recording_from_simulation(res: SimResult, encoder: EncoderResolution | None 
         theta = reading(ct, encoder.theta_counts_per_rev)
         phi = reading(cp, encoder.phi_counts_per_rev)
         counts = dict(theta_counts=ct, phi_counts=cp)
+    # meta.initial is the state as the encoders read it (docs/format.md): with the model hidden,
+    # the first (quantised) sample at the speeds the run started with, as an acquisition knows it
     if hide_model:
         initial = InitialConditions(float(theta[0]), float(phi[0]), float(res.y0[2]), float(res.y0[3]))
     else:
-        initial = InitialConditions(*(float(v) for v in res.y0[:4]))
+        initial = InitialConditions(*(float(v) for v in measured_state(res.params, res.y0[:4])))
     meta = RecordingMeta(
         source="simulated",
         sample_rate_hz=res.rate_hz,

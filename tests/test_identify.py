@@ -92,11 +92,15 @@ def test_an_imported_csv_gets_its_profile_from_the_samples_and_starts_at_rest(tm
         assert obj(obj.x0) < 1e-10  # integration error at the fit's 1e-8: ~2e-6 rad
 
 
-def test_the_initial_phi_of_an_encoder_reading_is_corrected_for_a_fitted_offset(exact_runs):
-    imported = replace(exact_runs[0], initial_rule="first sample, at rest")
-    p = paper_params().with_effect("phi-offset", delta_phi=0.05)
-    assert imported.y0(p)[1] == pytest.approx(exact_runs[0].initial[1] - 0.05)
-    assert exact_runs[0].y0(p)[1] == exact_runs[0].initial[1]  # meta.initial is the physical start
+def test_the_initial_state_read_by_the_encoders_is_corrected_for_fitted_offsets(exact_runs):
+    # the initial state of a run, from meta.initial or the first sample, is what the encoders read
+    # (docs/format.md): the physical start takes a fitted encoder offset off
+    for run in (exact_runs[0], replace(exact_runs[0], initial_rule="first sample, at rest")):
+        p = paper_params().with_effect("phi-offset", delta_phi=0.05).with_effect("theta-offset", delta_theta=-0.02)
+        y0 = run.y0(p)
+        assert y0[1] == pytest.approx(run.initial[1] - 0.05)
+        assert y0[0] == pytest.approx(run.initial[0] + 0.02)
+        assert run.y0(paper_params()) == run.initial
 
 
 # ---------------------------------------------------------------------------
