@@ -46,9 +46,9 @@ from model.errors import RigError
 from model.params import Params
 from model.signatures import Motion, residual, signature
 from pipeline.fit_config import EFFECT_PREFIX, FitConfig, param_value, with_values
-from pipeline.identify import Objective, Run, integrated_autocorrelation, polish, sensitivity
+from pipeline.identify import Objective, Run, integrated_autocorrelation
 from pipeline.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
-from pipeline.signals import AngleSeries
+from pipeline.signals import AngleSeries, angle_series
 
 TWO_PI = 2.0 * math.pi
 
@@ -58,8 +58,9 @@ class DiagnoseSettings:
     """How the diagnosis runs. The defaults are what ``rig diagnose`` uses."""
 
     candidates: tuple[str, ...] | None = None  # effect names to try (None: the whole catalogue)
-    fit_evaluations: int = 40      # residual evaluations of each full-data least-squares fit
-    fold_evaluations: int = 25     # of each leave-one-out fit
+    refit: int = 3                 # leading candidates (by signature) refitted and validated
+    fit_iterations: int = 15       # residual evaluations of each full-data least-squares fit
+    fold_iterations: int = 10      # of each leave-one-out fit (they start next to their answer)
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
     tie_z: float = 2.0             # two candidates whose held-out difference is below this z are a tie
     derivative_window_s: float = 0.04   # Savitzky-Golay window for the measured accelerations, s
@@ -81,8 +82,7 @@ def measured_motion(run: Run, window_s: float, decimate: int = 1) -> Motion:
     """
     rec = run.recording
     dt = 1.0 / run.rate_hz
-    n = max(5, int(round(window_s / dt)) | 1)
-    n = min(n, (len(rec) - 1) | 1 if len(rec) % 2 == 0 else len(rec))
+    n = _window(len(rec), window_s / dt)
     out = {}
     for name, x in (("theta", rec.theta_rad), ("phi", rec.phi_rad)):
         out[name] = signal.savgol_filter(x, n, 3, deriv=0)
@@ -91,6 +91,12 @@ def measured_motion(run: Run, window_s: float, decimate: int = 1) -> Motion:
     sl = slice(n, len(rec) - n, decimate)  # the filter's ends are extrapolations
     return Motion(rec.time_s[sl], out["theta"][sl], out["phi"][sl], out["theta_dot"][sl], out["phi_dot"][sl],
                   out["theta_ddot"][sl], out["phi_ddot"][sl], run.profile(rec.time_s[sl]))
+
+
+def _window(n_samples: int, width: float) -> int:
+    """An odd Savitzky-Golay window of about ``width`` samples, at least 5, at most the series."""
+    n = max(5, int(round(width)) | 1)
+    return min(n, n_samples if n_samples % 2 else n_samples - 1)
 
 
 @dataclass(frozen=True)
@@ -110,55 +116,34 @@ def _weights(r: np.ndarray) -> float:
     return 1.0 / max(s, 1e-12 * (np.abs(r).max() + 1e-300))
 
 
-def signature_scores(params: Params, config: FitConfig, motions: Sequence[Motion],
-                     candidates: Sequence[str]) -> tuple[list[SignatureScore], float]:
-    """Rank candidates by the share of the inverse-dynamics residual they explain (and the baseline's share).
+def signature_scores(params: Params, motions: Sequence[Motion],
+                     candidates: Sequence[str]) -> list[SignatureScore]:
+    """Rank candidates by the share of the paper's inverse-dynamics residual their columns explain.
 
-    The regressors of the baseline are the derivatives of the residual with
-    respect to the fitted paper parameters (a relative step for log-scaled
-    ones): what a refit of the baseline could still change. Returns the
-    scores and the fraction of the residual those nuisance columns explain.
+    ``params`` is the baseline refitted to these runs: what a change of its
+    parameters could absorb has been absorbed by the fit, so the residual on
+    the measured motion is what is left of the missing effect, and each
+    candidate's columns are regressed on it alone. (Projecting the
+    parameters' own derivatives out as well does not work: the residual is
+    linear in most of them, so their span plus almost any column reproduces it
+    exactly, docs/diagnose.md.) Each row (theta, phi) of each run is weighted
+    by its high-frequency noise.
     """
-    base_names = [n for n in config.names if not n.startswith(EFFECT_PREFIX)]
-    rows, nuis, cands = [], [], {c: [] for c in candidates}
-    sig_objs = {c: [] for c in candidates}
+    rows, cands, sigs = [], {c: [] for c in candidates}, {}
     for mo in motions:
         r1, r2 = residual(params, mo)
         w1, w2 = _weights(r1), _weights(r2)
         rows.append(np.concatenate([w1 * r1, w2 * r2]))
-        cols = []
-        for name in base_names:
-            v = param_value(params, name)
-            h = 1e-4 * abs(v) if v != 0 else 1e-6
-            up = residual(with_values(params, [name], [v + h]), mo)
-            down = residual(with_values(params, [name], [v - h]), mo)
-            cols.append(np.concatenate([w1 * (up[0] - down[0]), w2 * (up[1] - down[1])]) / (2 * h))
-        nuis.append(np.column_stack(cols) if cols else np.zeros((2 * len(mo), 0)))
         for c in candidates:
             s = signature(c, params, mo)
-            # the residual is M q'' + ... - f_e; an extra generalised force Q appears as r = -Q... the
-            # signatures are defined so that r ~ headline * column (model/signatures.py)
             cands[c].append(np.vstack([w1 * s.q_theta, w2 * s.q_phi]))
-            sig_objs[c].append(s)
+            sigs[c] = s
     r = np.concatenate(rows)
-    N = np.vstack(nuis)
-    rss0 = float(r @ r)
-    if N.shape[1]:
-        # scale the columns before the QR, so that parameters of very different sizes are treated alike
-        scale = np.linalg.norm(N, axis=0)
-        scale[scale == 0] = 1.0
-        Q, _ = np.linalg.qr(N / scale)
-        r_perp = r - Q @ (Q.T @ r)
-    else:
-        Q = None
-        r_perp = r
-    rss_n = float(r_perp @ r_perp)
+    rss = float(r @ r)
     scores = []
     for c in candidates:
         C = np.vstack(cands[c])
-        if Q is not None:
-            C = C - Q @ (Q.T @ C)
-        sig = sig_objs[c][0]
+        sig = sigs[c]
         effect = effect_by_name(c)
         head = effect.param(effect.headline)
         best = (0.0, None, None)
@@ -166,22 +151,21 @@ def signature_scores(params: Params, config: FitConfig, motions: Sequence[Motion
             for j in range(C.shape[1]):
                 cj = C[:, j]
                 nn = float(cj @ cj)
-                if nn <= 0:
+                if not nn > 0:
                     continue
-                coef = float(cj @ r_perp) / nn
+                coef = float(cj @ r) / nn
                 if head.scale == "log" and coef <= 0:
                     continue  # a magnitude that must be positive cannot explain this
                 gain = coef * coef * nn
                 if gain > best[0]:
                     best = (gain, sig.values(coef, j), sig.names[j])
         else:  # components, used together
-            coef, *_ = np.linalg.lstsq(C, r_perp, rcond=None)
-            gain = float(np.sum((C @ coef) ** 2))
-            best = (gain, sig.values(coef), " + ".join(sig.names))
+            coef, *_ = np.linalg.lstsq(C, r, rcond=None)
+            best = (float(np.sum((C @ coef) ** 2)), sig.values(coef), " + ".join(sig.names))
         gain, values, column = best
-        scores.append(SignatureScore(c, gain / rss_n if rss_n > 0 else 0.0, values or {}, column or ""))
+        scores.append(SignatureScore(c, gain / rss if rss > 0 else 0.0, values or {}, column or ""))
     scores.sort(key=lambda s: -s.explained)
-    return scores, (1.0 - rss_n / rss0) if rss0 > 0 else 0.0
+    return scores
 
 
 # ---------------------------------------------------------------------------
@@ -196,8 +180,9 @@ class Fit:
     params: Params
     f: float              # F_O on the runs it was fitted to
     names: tuple[str, ...]
-    values: np.ndarray
-    evaluations: int
+    values: np.ndarray    # the fitted parameters, SI
+    se: np.ndarray        # their standard errors, SI (residual autocorrelation taken into account)
+    jacobians: int
     seconds: float
 
 
@@ -216,16 +201,71 @@ def _clip_values(effect: str, values: dict) -> dict:
     return out
 
 
-def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, evaluations: int, effect: str | None = None,
+_FAILED = 1e3  # a residual where a simulation failed: the trust region steps back
+
+
+def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations: int, effect: str | None = None,
               workers: int | None = None) -> Fit:
-    """Least-squares fit (scipy's trust region, bounded) of the config's parameters to the runs from ``start``."""
+    """Least-squares fit of F_O = |r|^2 from ``start``: scipy's bounded trust region, forward differences.
+
+    The config's parameters (and the effect's, if given) are fitted in the
+    config's scaled space. Each Jacobian is one batch of n + 1 residual
+    vectors on all cores, at the fit's integration tolerance (smooth enough:
+    nearby parameter sets take nearly the same steps). The standard errors
+    come from the last Jacobian with the residual's autocorrelation along
+    each run taken into account (``pipeline.identify.residual_covariance``).
+    """
+    from scipy.optimize import least_squares
+
+    from pipeline.identify import residual_covariance
+
     t0 = time.perf_counter()
     cfg = config.with_effect(effect) if effect is not None else config
-    objective = Objective(runs, cfg, start, None, rtol=cfg.sens_rtol, atol=cfg.sens_rtol, workers=workers)
-    result = polish(objective, objective.x0, evaluations)
-    params = objective.params_at(result.x)
-    return Fit(effect, params, float(result.f), cfg.names, objective.values_at(result.x), result.evaluations,
-               time.perf_counter() - t0)
+    objective = Objective(runs, cfg, start, None, workers=workers)
+    lo, hi = objective.bounds
+    h = cfg.sens_step
+    n_res = sum(sl.stop - sl.start for _, _, sl in objective.residual_layout())
+    cache = {}
+
+    def vectors(points):
+        vecs = objective.residual_vectors(points)
+        return [v if v is not None else np.full(n_res, _FAILED) for v in vecs]
+
+    def fun(z):
+        key = np.asarray(z, float).tobytes()
+        if key not in cache:
+            cache[key] = vectors([z])[0]
+        return cache[key]
+
+    jac_count = [0]
+    last = {}
+
+    def jac(z):
+        jac_count[0] += 1
+        z = np.asarray(z, float)
+        steps = np.where(z + h <= hi, h, -h)
+        pts = [z + steps[k] * np.eye(z.size)[k] for k in range(z.size)]
+        vecs = vectors(pts)
+        r0 = fun(z)
+        J = np.column_stack([(v - r0) / steps[k] for k, v in enumerate(vecs)])
+        last["J"], last["r"] = J, r0
+        return J
+
+    x0 = np.clip(objective.x0, np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf))
+    res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+                        max_nfev=max(2, int(iterations)), ftol=1e-8, xtol=1e-8, gtol=1e-10)
+    x = np.asarray(res.x, float)
+    r = fun(x)
+    f = float(r @ r)
+    if "J" not in last:
+        jac(x)
+    blocks = [sl for _, _, sl in objective.residual_layout()]
+    cov = residual_covariance(last["J"], last["r"], blocks)[0]
+    se_x = np.sqrt(np.where(np.isfinite(np.diag(cov)), np.maximum(np.diag(cov), 0.0), np.inf))
+    values = objective.values_at(x)
+    se = np.array([v * s if spec.scale == "log" else spec.unit_step * s
+                   for v, s, spec in zip(values, se_x, objective.specs)])
+    return Fit(effect, objective.params_at(x), f, cfg.names, values, se, jac_count[0], time.perf_counter() - t0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,33 +303,34 @@ def _blocks(point: np.ndarray, step_rad: float) -> np.ndarray:
 
 
 def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
-    """z of the held-out improvement of b over a, revolution by revolution, and the relative gain.
+    """z of the held-out improvement of b over a, and b's relative gain in held-out F_O.
 
-    d_k = (a's minus b's squared residual) summed over revolution k of every
-    held-out run; z = mean(d) / its standard error, the error inflated by the
-    integrated autocorrelation time of d along the runs.
+    In each held-out run, d_k = a's minus b's squared residual summed over
+    crank revolution k; the run's z is mean(d) over its standard error, the
+    error inflated by the integrated autocorrelation time of d; the runs'
+    z are combined by Stouffer's rule, so that one run with large residuals
+    does not drown the others.
     """
-    ds = []
+    fa = sum(h.integral for h in a)
+    fb = sum(h.integral for h in b)
+    gain = (fa - fb) / fa if (fa > 0 and math.isfinite(fa)) else 0.0
+    zs = []
     for ha, hb in zip(a, b):
         if not (math.isfinite(ha.integral) and math.isfinite(hb.integral)):
-            if math.isfinite(ha.integral) and not math.isfinite(hb.integral):
-                return -math.inf, -math.inf
-            if not math.isfinite(ha.integral) and math.isfinite(hb.integral):
-                return math.inf, 1.0
+            if math.isfinite(ha.integral) != math.isfinite(hb.integral):
+                return (-math.inf, -math.inf) if math.isfinite(ha.integral) else (math.inf, 1.0)
             continue
-        ds.append(_blocks(ha.point_f, ha.exp.step_rad) - _blocks(hb.point_f, hb.exp.step_rad))
-    if not ds:
-        return 0.0, 0.0
-    d = np.concatenate(ds)
-    fa = sum(h.integral for h in a)
-    gain = float(d.sum()) / fa if fa > 0 else 0.0
-    if len(d) < 3:
+        d = _blocks(ha.point_f, ha.exp.step_rad) - _blocks(hb.point_f, hb.exp.step_rad)
+        if len(d) < 4:
+            continue
+        tau = integrated_autocorrelation(d)
+        sd = float(np.std(d, ddof=1))
+        if sd == 0.0:
+            continue
+        zs.append(float(d.mean()) / (sd * math.sqrt(tau / len(d))))
+    if not zs:
         return 0.0, gain
-    tau = max(integrated_autocorrelation(x) for x in ds if len(x) >= 4) if any(len(x) >= 4 for x in ds) else 1.0
-    se = float(np.std(d, ddof=1)) * math.sqrt(tau / len(d))
-    if se == 0.0:
-        return (math.inf if d.mean() > 0 else 0.0), gain
-    return float(d.mean()) / se, gain
+    return float(sum(zs) / math.sqrt(len(zs))), gain
 
 
 def held_out_objective(preds: Sequence[HeldOut]) -> float:
@@ -301,15 +342,91 @@ def held_out_objective(preds: Sequence[HeldOut]) -> float:
 # what is left after the best model
 
 
+def _hf_sigma(x: np.ndarray) -> float:
+    """Scale of the high-frequency part of a series: robust RMS of its second differences / sqrt(6)."""
+    d2 = np.diff(x, 2)
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
+@dataclass(frozen=True, eq=False)
+class Remeasured:
+    """A model's simulation of a run, seen clean and through the rig's measurement."""
+
+    clean: AngleSeries
+    measured: AngleSeries
+    noise: NoiseLevel          # RMS of measured minus clean on the grid: the measurement's floor
+    extra_noise_rad: tuple[float, float]  # white noise on theta, phi beyond the encoders' quantisation
+
+
+def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Remeasured | None:
+    """Simulate the run with ``params`` and pass the motion through the rig's measurement once more.
+
+    The measurement is the recording's encoders (quantised at mid-count, when
+    the recording gives their resolution) plus white noise matched to the
+    recording: enough that the re-measured simulation's high-frequency scale
+    equals the recording's. Measured minus clean, through the same filter and
+    angle grid, is the noise floor of this run's residual: it includes what the
+    quantisation does through G_f and through the first-arrival rule (a
+    smoothing of the recording cannot separate that low-frequency part from
+    the motion).
+    """
+    from model.integrate import simulate
+
+    e = run.series
+    end = float(e.t_s[np.isfinite(e.t_s)][-1]) if np.isfinite(e.t_s).any() else run.end_s
+    job = run.job(params, (run.t0_s, max(end, run.t0_s + 1.0 / run.rate_hz) + 0.05), rtol=config.rtol,
+                  atol=config.atol)
+    res = simulate(**job)
+    if not res.success:
+        return None
+    rec = run.recording
+    enc = rec.meta.encoder
+    steps = (TWO_PI / enc.theta_counts_per_rev, TWO_PI / enc.phi_counts_per_rev) if enc else (None, None)
+
+    def measure(x, step, sigma, rng):
+        y = x + sigma * rng.standard_normal(x.size) if sigma > 0 else x
+        return (np.floor(y / step) + 0.5) * step if step else y
+
+    quiet = np.random.default_rng(seed)
+    extra = []
+    for x, r, step in ((res.theta, rec.theta_rad, steps[0]), (res.phi, rec.phi_rad, steps[1])):
+        got = _hf_sigma(r)
+        base = _hf_sigma(measure(x, step, 0.0, quiet))
+        extra.append(math.sqrt(max(got * got - base * base, 0.0)) if got > 1.05 * base else 0.0)
+    rng = np.random.default_rng(seed)
+    th = measure(res.theta, steps[0], extra[0], rng)
+    ph = measure(res.phi, steps[1], extra[1], rng)
+
+    def series(theta, phi):
+        return angle_series(res.t, theta, phi, T_f_s=config.T_f_s, step_rad=config.step_rad, direction=e.direction,
+                            theta0_rad=e.theta0_rad, n_points=len(e), rate_hz=run.rate_hz,
+                            omega0_rad_s=run.initial[2])
+
+    clean, measured = series(res.theta, res.phi), series(th, ph)
+    noise = NoiseLevel(theta_rad=float(extra[0]), phi_rad=_rms(measured.phi_rad - clean.phi_rad),
+                       omega_rad_s=_rms(measured.omega_f_rad_s - clean.omega_f_rad_s),
+                       theta_step_rad=steps[0], phi_step_rad=steps[1])
+    return Remeasured(clean, measured, noise, (float(extra[0]), float(extra[1])))
+
+
+def _rms(x) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
 @dataclass(frozen=True)
 class Leftover:
-    """The systematic part of a held-out residual against the measurement noise (one run)."""
+    """The systematic part of a model's residual against the measurement noise (one run).
+
+    noise: RMS of the model's own simulation re-measured minus clean
+    (:func:`remeasure`); systematic: the residual's RMS with that noise taken
+    out in quadrature. Both on the angle grid, through the same filter.
+    """
 
     run: str
-    phi_systematic_rad: float      # RMS of the residual beyond its white (measurement) part
-    phi_noise_rad: float           # RMS of its white part: the encoders' and the first-arrival noise
+    phi_systematic_rad: float
+    phi_noise_rad: float
     omega_systematic_rad_s: float
-    omega_noise_rad_s: float       # the theta noise carried through G_f
+    omega_noise_rad_s: float
 
     @property
     def above_noise(self) -> bool:
@@ -317,18 +434,14 @@ class Leftover:
         return self.phi_systematic_rad > self.phi_noise_rad or self.omega_systematic_rad_s > self.omega_noise_rad_s
 
 
-def leftover(name: str, h: HeldOut, noise: NoiseLevel) -> Leftover:
-    """Split a held-out residual into its white part and a systematic rest (see :class:`Leftover`)."""
-    if h.sim is None:
-        return Leftover(name, math.inf, noise.phi_rad, math.inf, noise.omega_rad_s)
-    rp = h.exp.phi_rad - h.sim.phi_rad
-    ro = h.exp.omega_f_rad_s - h.sim.omega_f_rad_s
-    d2 = np.diff(rp, 2)
-    white = 1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0)
-    white = max(white, noise.phi_rad)
-    sys_phi = math.sqrt(max(float(np.mean((rp - 0.0) ** 2)) - white ** 2, 0.0))
-    sys_om = math.sqrt(max(float(np.mean(ro ** 2)) - noise.omega_rad_s ** 2, 0.0))
-    return Leftover(name, sys_phi, white, sys_om, noise.omega_rad_s)
+def leftover(name: str, exp: AngleSeries, rm: Remeasured | None) -> Leftover:
+    """What a model still gets wrong in one run, beyond what the measurement alone explains."""
+    if rm is None:
+        return Leftover(name, math.inf, math.nan, math.inf, math.nan)
+    tot_phi = _rms(exp.phi_rad - rm.clean.phi_rad)
+    tot_om = _rms(exp.omega_f_rad_s - rm.clean.omega_f_rad_s)
+    return Leftover(name, math.sqrt(max(tot_phi ** 2 - rm.noise.phi_rad ** 2, 0.0)), rm.noise.phi_rad,
+                    math.sqrt(max(tot_om ** 2 - rm.noise.omega_rad_s ** 2, 0.0)), rm.noise.omega_rad_s)
 
 
 # ---------------------------------------------------------------------------
@@ -367,14 +480,14 @@ class Diagnosis:
     baseline_objective: float
     residuals: tuple[RunResiduals, ...]      # of the baseline's full-data fit
     noise: tuple[NoiseLevel, ...]
-    nuisance_share: float                    # share of the inverse-dynamics residual the baseline can move
-    candidates: tuple[Candidate, ...]        # in order of held-out gain
+    signatures: tuple[SignatureScore, ...]   # every candidate's signature score, best first
+    candidates: tuple[Candidate, ...]        # the leading ones, refitted, in order of held-out gain
     cause: str | None
     ambiguous: tuple[str, ...]               # candidates that tie with the best (then cause is None)
     z_critical: float
     extended: Params                         # the baseline fit with the cause switched on (= baseline if None)
     extended_objective: float
-    leftovers: tuple[Leftover, ...]          # after the extended model
+    leftovers: tuple[Leftover, ...]          # of the extended model fitted to all runs
     unexplained: bool
     notes: tuple[str, ...]
     seconds: dict = field(default_factory=dict)
@@ -440,60 +553,67 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     base_start = start.without_effects()
 
     say("refitting the paper's model")
-    baseline = fit_model(runs, config, base_start, settings.fit_evaluations, workers=workers)
+    baseline = fit_model(runs, config, base_start, settings.fit_iterations, workers=workers)
     runs, notes = _parted(list(runs), baseline, config, settings.parting_rad, workers)
     if any("part after" in n for n in notes):
-        baseline = fit_model(runs, config, baseline.params, settings.fit_evaluations, workers=workers)
+        baseline = fit_model(runs, config, baseline.params, settings.fit_iterations, workers=workers)
     clock["baseline fit"] = time.perf_counter() - t0
 
     t = time.perf_counter()
-    noise = tuple(noise_level(r.recording, config.T_f_s) for r in runs)
-    full_preds = [predict(r, i, config, baseline.params, workers) for i, r in enumerate(runs)]
-    res = tuple(run_residuals(r.source or f"run {i + 1}", h.exp, h.sim, nl, skip_rad=TWO_PI)
-                for i, (r, h, nl) in enumerate(zip(runs, full_preds, noise)) if h.sim is not None)
+    base_rm = [remeasure(r, config, baseline.params) for r in runs]
+    noise = tuple(rm.noise if rm is not None else noise_level(r.recording, config.T_f_s)
+                  for r, rm in zip(runs, base_rm))
+    res = tuple(run_residuals(r.source or f"run {i + 1}", r.series, rm.clean, nl, skip_rad=TWO_PI)
+                for i, (r, rm, nl) in enumerate(zip(runs, base_rm, noise)) if rm is not None)
     clock["residuals"] = time.perf_counter() - t
 
     say("ranking the candidates by their residual signature")
     t = time.perf_counter()
     motions = [measured_motion(r, settings.derivative_window_s, settings.decimate) for r in runs]
-    scores, nuisance = signature_scores(baseline.params, config, motions, candidates)
-    fold_scores = []
-    for i in range(len(runs)):
-        fs, _ = signature_scores(baseline.params, config, _fold_runs(motions, i), candidates)
-        fold_scores.append({s.effect: s for s in fs})
+    scores = signature_scores(baseline.params, motions, candidates)
+    # the refit may have absorbed part of an effect (an imbalance in line with the crank pin is a shift
+    # of b1): the signature on the given parameter set shows the whole of it, and is a second start
+    start_scores = {s.effect: s for s in signature_scores(base_start, motions, candidates)}
     clock["signatures"] = time.perf_counter() - t
 
     say("leave-one-out fits of the paper's model")
     t = time.perf_counter()
     base_folds, base_ho = [], []
     for i in range(len(runs)):
-        f = fit_model(_fold_runs(runs, i), config, baseline.params, settings.fold_evaluations, workers=workers)
+        f = fit_model(_fold_runs(runs, i), config, baseline.params, settings.fold_iterations, workers=workers)
         base_folds.append(f)
         base_ho.append(predict(runs[i], i, config, f.params, workers))
     base_obj = held_out_objective(base_ho)
     clock["baseline folds"] = time.perf_counter() - t
 
+    leading = list(scores[: max(1, settings.refit)])
+    best_start = max(start_scores.values(), key=lambda s: s.explained)
+    if all(s.effect != best_start.effect for s in leading):
+        leading.append(next(s for s in scores if s.effect == best_start.effect))
     cands = []
-    for k, sc in enumerate(scores):
-        say(f"candidate {k + 1}/{len(scores)}: {sc.effect}")
+    for k, sc in enumerate(leading):
+        say(f"candidate {k + 1}/{len(leading)}: {sc.effect}")
         t = time.perf_counter()
-        start_c = baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, sc.values))
-        full = fit_model(runs, config, start_c, settings.fit_evaluations, effect=sc.effect, workers=workers)
+        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, sc.values)),
+                  base_start.with_effect(sc.effect, **_clip_values(sc.effect, start_scores[sc.effect].values))]
+        fits = [fit_model(runs, config, st, settings.fit_iterations, effect=sc.effect, workers=workers)
+                for st in starts]
+        full = min(fits, key=lambda f: f.f)
+        # The folds start from the full-data fit, as the baseline's folds start from the baseline's: the
+        # held-out run has seen both starts alike (docs/diagnose.md).
         folds, ho = [], []
         for i in range(len(runs)):
-            fsc = fold_scores[i][sc.effect]
-            start_f = base_folds[i].params.with_effect(sc.effect, **_clip_values(sc.effect, fsc.values))
-            f = fit_model(_fold_runs(runs, i), config, start_f, settings.fold_evaluations, effect=sc.effect,
+            f = fit_model(_fold_runs(runs, i), config, full.params, settings.fold_iterations, effect=sc.effect,
                           workers=workers)
             folds.append(f)
             ho.append(predict(runs[i], i, config, f.params, workers))
         z, gain = paired_z(base_ho, ho)
         head = effect_by_name(sc.effect).headline
-        sens = _headline_se(runs, config, full, sc.effect, workers)
+        k_head = full.names.index(f"{EFFECT_PREFIX}{sc.effect}.{head}")
         cands.append(Candidate(
             effect=sc.effect, signature=sc, fit=full, folds=tuple(folds), held_out=tuple(ho),
             objective=held_out_objective(ho), gain=gain, z=z,
-            magnitude=float(full.params.effects[sc.effect][head]), magnitude_se=sens,
+            magnitude=float(full.params.effects[sc.effect][head]), magnitude_se=float(full.se[k_head]),
             fold_magnitudes=tuple(float(f.params.effects[sc.effect][head]) for f in folds)))
         clock[f"candidate {sc.effect}"] = time.perf_counter() - t
     cands.sort(key=lambda c: -c.gain)
@@ -523,23 +643,14 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     extended = chosen.fit.params if chosen else baseline.params
     ext_ho = chosen.held_out if chosen else tuple(base_ho)
     names = [r.source or f"run {i + 1}" for i, r in enumerate(runs)]
-    left = tuple(leftover(n, h, nl) for n, h, nl in zip(names, ext_ho, noise))
+    # what is left is judged on the extended model fitted to all runs: held-out predictions also carry
+    # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
+    ext_rm = base_rm if chosen is None else [remeasure(r, config, extended) for r in runs]
+    left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
     clock["total"] = time.perf_counter() - t0
     return Diagnosis(
         sources=tuple(names), baseline=baseline, baseline_folds=tuple(base_folds), baseline_held_out=tuple(base_ho),
-        baseline_objective=base_obj, residuals=res, noise=noise, nuisance_share=nuisance, candidates=tuple(cands),
+        baseline_objective=base_obj, residuals=res, noise=noise, signatures=tuple(scores), candidates=tuple(cands),
         cause=cause, ambiguous=ambiguous, z_critical=z_crit, extended=extended,
         extended_objective=held_out_objective(ext_ho), leftovers=left,
         unexplained=any(lo.above_noise for lo in left), notes=tuple(notes), seconds=clock)
-
-
-def _headline_se(runs, config, fit: Fit, effect: str, workers) -> float:
-    """Standard error of the effect's headline at its fit (autocorrelation-corrected Gauss-Newton)."""
-    cfg = config.with_effect(effect)
-    objective = Objective(runs, cfg, fit.params, None, rtol=cfg.sens_rtol, atol=cfg.sens_rtol, workers=workers)
-    try:
-        sens = sensitivity(objective, objective.x0)
-    except RigError:
-        return math.nan
-    name = f"{EFFECT_PREFIX}{effect}.{effect_by_name(effect).headline}"
-    return float(sens.se[list(sens.names).index(name)])
