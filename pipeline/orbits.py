@@ -399,7 +399,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
 
     spec = None
     if spectrum is not None:
-        f_crank = omega / TWO_PI
+        f_crank = _revolution_frequency(sections, omega)
         spec = summarize_spectrum(spectrum, f_crank, n_max=n_max, alpha=alpha)
         notes.append(_spectrum_note(spec))
 
@@ -461,6 +461,20 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
                        warnings)
 
 
+def _revolution_frequency(sections, omega_rad_s):
+    """Crank revolutions per second, Hz, from the section times.
+
+    The crank speed at the section (theta = 2 pi k) is not its mean: over a
+    revolution the slider-crank slows and speeds it by ~20 %, so the spectrum's
+    harmonics are those of the revolution rate, (N - 1) / (t_N - t_1). Without
+    section times, the speed at the section is the best guess.
+    """
+    t = np.asarray(getattr(sections, "t", ()), dtype=float)
+    if t.size >= 2 and t[-1] > t[0]:
+        return float((t.size - 1) / (t[-1] - t[0]))
+    return float(omega_rad_s / TWO_PI)
+
+
 def _longer_period(phi, v, floor, n_lo, n_hi, z_N, alpha):
     """Smallest n in (n_lo, n_hi] whose clusters are tight and separated, or None."""
     N = phi.size
@@ -488,3 +502,71 @@ def _spectrum_note(spec: SpectrumSummary) -> str:
 
 def _join(reason: str, notes: list[str]) -> str:
     return "; ".join([reason] + [n for n in notes if n])
+
+
+# ------------------------------------------------------- same attractor?
+
+# Centres of two runs of one periodic orbit differ by their settling residual
+# (noise_rad) and the integrator's error (~1e-8 rad on a settled orbit); two
+# distinct orbits of this rig lie 0.05 rad or more apart (docs/reproduction.md).
+# 1e-3 rad sits between the two with room on both sides.
+SAME_ORBIT_ATOL_RAD = 1e-3
+# Two samples of one attractor interleave: the nearest point of the other
+# sample is about as near as the nearest point of one's own sample. Three
+# times the own spacing allows for the scatter of the median of ~1000 distances
+# and for two samples of unequal density; a different attractor is many
+# spacings away.
+SAME_CLOUD_FACTOR = 3.0
+
+
+def _plane(sections, centre_rad, omega):
+    phi = wrap_angle(np.asarray(sections.phi, dtype=float), centre_rad)
+    v = np.asarray(sections.phi_dot, dtype=float) / omega
+    # the circle as a chord, so that points either side of the cut are near
+    return np.column_stack((np.cos(phi), np.sin(phi), v))
+
+
+def same_attractor(a, b, state_a: SteadyState, state_b: SteadyState) -> tuple[bool, str]:
+    """Whether two sets of section points lie on the same attractor, and why.
+
+    a, b: section points (arrays ``phi``, ``phi_dot``, ``theta_dot``) with
+    their verdicts. Periodic orbits agree when they have the same period and
+    every centre of one is within ``SAME_ORBIT_ATOL_RAD`` plus five times the
+    two noise levels of a centre of the other (as sets: the phase along the
+    orbit does not matter). Other attractors agree when the two point clouds
+    interleave: the median distance from a point of one to the nearest point
+    of the other is at most ``SAME_CLOUD_FACTOR`` times the median spacing
+    within either. Distances are in (phi on the circle, phi_dot / mean
+    |theta_dot|), rad.
+    """
+    if state_a.kind != state_b.kind:
+        return False, f"{_verdict(state_a)} against {_verdict(state_b)}"
+    if state_a.kind == "periodic" and state_a.period != state_b.period:
+        return False, f"{_verdict(state_a)} against {_verdict(state_b)}"
+    both_phi = np.concatenate((np.asarray(a.phi, float), np.asarray(b.phi, float)))
+    centre = float(np.angle(np.exp(1j * both_phi).mean()))
+    omega = np.abs(np.concatenate((np.asarray(a.theta_dot, float),
+                                   np.asarray(b.theta_dot, float)))).mean()
+    pa, pb = _plane(a, centre, omega), _plane(b, centre, omega)
+    if state_a.kind == "periodic":
+        n = state_a.period
+        ca = np.array([pa[i::n].mean(axis=0) for i in range(n)])
+        cb = np.array([pb[i::n].mean(axis=0) for i in range(n)])
+        d = max(cKDTree(cb).query(ca)[0].max(), cKDTree(ca).query(cb)[0].max())
+        tol = SAME_ORBIT_ATOL_RAD + 5 * (state_a.noise_rad + state_b.noise_rad)
+        ok = bool(d <= tol)
+        return ok, (f"period {n}, centres {'within' if ok else 'apart by'} {d:.2g} rad "
+                    f"(tolerance {tol:.2g} rad)")
+    d_ab = np.median(cKDTree(pb).query(pa)[0])
+    d_ba = np.median(cKDTree(pa).query(pb)[0])
+    own = max(np.median(cKDTree(pa).query(pa, k=2)[0][:, 1]),
+              np.median(cKDTree(pb).query(pb, k=2)[0][:, 1]))
+    ok = bool(max(d_ab, d_ba) <= SAME_CLOUD_FACTOR * own)
+    return ok, (f"{state_a.kind}, median distance to the other set {max(d_ab, d_ba):.2g} rad, "
+                f"{'within' if ok else 'beyond'} {SAME_CLOUD_FACTOR:g} x the spacing {own:.2g} rad")
+
+
+def _verdict(state: SteadyState) -> str:
+    if state.kind == "periodic":
+        return f"period {state.period}"
+    return state.kind

@@ -49,21 +49,12 @@ def _break_at_wraps(phi):
     return np.flatnonzero(np.abs(np.diff(phi)) > np.pi) + 1
 
 
-def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bool = True,
-                        title: str | None = None, force: bool = False) -> Path:
-    """Phase portrait (phi, phi_dot) with the Poincare points on top (paper Fig. 4).
-
-    sections: anything with arrays ``phi`` and ``phi_dot`` (e.g.
-    :class:`pipeline.orbits.Sections`), drawn as red dots.  wrap: draw phi on
-    the circle, (-pi, pi] rad, which a turning-over pendulum needs.
-    """
+def _draw_portrait(ax, phi_rad, phi_dot_rad_s, sections, wrap):
     phi = np.asarray(phi_rad, dtype=float)
     phid = np.asarray(phi_dot_rad_s, dtype=float)
     if phi.shape != phid.shape or phi.ndim != 1:
         raise RigError(f"phi {phi.shape} and phi_dot {phid.shape} must be 1-D of one length",
                        field="phi, phi_dot")
-    fig = _new_figure()
-    ax = fig.add_subplot()
     if wrap:
         phi = wrap_angle(phi)
         cut = _break_at_wraps(phi)
@@ -79,6 +70,31 @@ def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bo
     ax.set_ylabel(r"$\dot\phi$ [rad/s]")
     if wrap:
         ax.set_xlim(-np.pi, np.pi)
+
+
+def _draw_spectrum(ax, spectrum, f_max_hz, peaks_hz):
+    f, p = np.asarray(spectrum.f_hz), np.asarray(spectrum.psd)
+    keep = f > 0
+    ax.semilogy(f[keep], p[keep], lw=0.7)
+    if peaks_hz is not None and np.size(peaks_hz):
+        for fp in np.atleast_1d(peaks_hz):
+            ax.axvline(fp, color="tab:red", lw=0.5, ls=":")
+    ax.set_xlim(0, f_max_hz if f_max_hz else f[-1])
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("PSD [unit$^2$/Hz]")
+
+
+def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bool = True,
+                        title: str | None = None, force: bool = False) -> Path:
+    """Phase portrait (phi, phi_dot) with the Poincare points on top (paper Fig. 4).
+
+    sections: anything with arrays ``phi`` and ``phi_dot`` (e.g.
+    :class:`pipeline.orbits.Sections`), drawn as red dots.  wrap: draw phi on
+    the circle, (-pi, pi] rad, which a turning-over pendulum needs.
+    """
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    _draw_portrait(ax, phi_rad, phi_dot_rad_s, sections, wrap)
     if title:
         ax.set_title(title)
     return _save(fig, path, force)
@@ -90,19 +106,34 @@ def plot_spectrum(path, spectrum, *, f_max_hz: float | None = None, peaks_hz=Non
 
     spectrum: :class:`pipeline.orbits.Spectrum`; peaks_hz: frequencies to mark.
     """
-    f, p = np.asarray(spectrum.f_hz), np.asarray(spectrum.psd)
     fig = _new_figure(6.4, 3.6)
     ax = fig.add_subplot()
-    keep = f > 0
-    ax.semilogy(f[keep], p[keep], lw=0.7)
-    if peaks_hz is not None and np.size(peaks_hz):
-        for fp in np.atleast_1d(peaks_hz):
-            ax.axvline(fp, color="tab:red", lw=0.5, ls=":")
-    ax.set_xlim(0, f_max_hz if f_max_hz else f[-1])
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("PSD [unit$^2$/Hz]")
+    _draw_spectrum(ax, spectrum, f_max_hz, peaks_hz)
     ax.set_title(title or f"Welch, {spectrum.nperseg} samples/segment, "
                           f"resolution {spectrum.rate_hz / spectrum.nperseg:.3g} Hz")
+    return _save(fig, path, force)
+
+
+def plot_orbit(path, phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: float = 10.0,
+               title: str | None = None, force: bool = False) -> Path:
+    """Fig. 4 and 5 of the paper side by side for one steady state.
+
+    Left: the phase portrait (phi on the circle, phi_dot) with the Poincare
+    points; right: the Welch spectrum of phi up to ``f_max_hz`` Hz.
+    """
+    fig = _new_figure(11.0, 4.2)
+    left, right = fig.subplots(1, 2, width_ratios=[1, 1.2])
+    _draw_portrait(left, phi_rad, phi_dot_rad_s, sections, True)
+    left.set_title("phase portrait and Poincare points (Fig. 4)", fontsize="medium")
+    if spectrum is not None:
+        _draw_spectrum(right, spectrum, f_max_hz, None)
+        right.set_ylabel(r"PSD of $\phi$ [rad$^2$/Hz]")
+        right.set_title(f"power spectrum of phi (Fig. 5), resolution "
+                        f"{spectrum.rate_hz / spectrum.nperseg:.2g} Hz", fontsize="medium")
+    else:
+        right.set_axis_off()
+    if title:
+        fig.suptitle(title)
     return _save(fig, path, force)
 
 
@@ -177,3 +208,99 @@ def plot_k_vs_step(path, steps_s, curves: dict[str, np.ndarray], *, flagged=None
     test warned of oversampling; those points get a ring.
     """
     return _k_curves(path, np.asarray(steps_s), curves, xlabel, True, title, force, flagged)
+
+
+def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = False) -> Path:
+    """Bifurcation diagram like the paper's Fig. 7, one panel per sweep.
+
+    sweeps: objects with ``u0_V``, ``K`` (one per voltage), ``section_u0_V``,
+    ``section_phi_rad`` (one per section point), ``direction``, ``label`` and
+    ``coexisting`` (items with ``u0_V``), e.g. :class:`pipeline.bifurcation.Sweep`.
+    Black: the section points of phi on the circle against u0; red, on the
+    right axis: K of the 0-1 test; grey triangles: K undefined (period 1, the
+    section series is constant); orange ticks on top: a second attractor found
+    at that voltage.
+    """
+    sweeps = list(sweeps)
+    if not sweeps:
+        raise RigError("no sweep to draw", field="sweeps")
+    fig = _new_figure(9.0, 3.4 * len(sweeps))
+    axes = np.atleast_1d(fig.subplots(len(sweeps), 1, sharex=True, squeeze=False)[:, 0])
+    for ax, sw in zip(axes, sweeps):
+        u, K = np.asarray(sw.u0_V, float), np.asarray(sw.K, float)
+        ax.plot(np.asarray(sw.section_u0_V), wrap_angle(np.asarray(sw.section_phi_rad)), ",",
+                color="k", alpha=0.6, rasterized=True)
+        ax.set_ylim(-np.pi, np.pi)
+        ax.set_ylabel(r"$\phi$ at the section [rad]")
+        ka = ax.twinx()
+        ka.plot(u, K, ".", ms=2.5, color="tab:red", label="K")
+        undefined = ~np.isfinite(K)
+        if undefined.any():
+            ka.plot(u[undefined], np.zeros(undefined.sum()), "^", ms=2.5, color="0.6",
+                    label="K undefined (period 1)")
+        coex = [c.u0_V for c in getattr(sw, "coexisting", [])]
+        if coex:
+            ka.plot(coex, np.full(len(coex), 1.12), "|", ms=6, color="tab:orange",
+                    label="a second attractor found")
+        ka.set_ylim(-0.15, 1.2)
+        ka.set_ylabel("K", color="tab:red")
+        ka.legend(loc="lower right", fontsize="x-small", markerscale=2)
+        name = getattr(sw, "label", "") or getattr(sw, "direction", "")
+        arrow = {"up": "u0 increasing", "down": "u0 decreasing"}.get(getattr(sw, "direction", ""), "")
+        ax.set_title(", ".join(x for x in (name if name not in ("up", "down") else "", arrow) if x),
+                     fontsize="medium")
+    axes[-1].set_xlabel(r"$u_0$ [V]")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path, force)
+
+
+_CLASS_COLOURS = {"period 1": "#c6dbef", "period >= 2": "#2171b5", "quasi-periodic": "#74c476",
+                  "chaotic": "#cb181d"}
+
+
+def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = False) -> Path:
+    """A two-parameter map: the class (left) and K (right) over u0 and a second parameter.
+
+    pmap: an object with ``name``, ``unit``, ``values``, ``u0_V``, ``kinds``
+    (rows of class names), ``periods`` and ``K`` (arrays, one row per value),
+    e.g. :class:`pipeline.bifurcation.ParameterMap`.
+    """
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    u = np.asarray(pmap.u0_V, float)
+    v = np.asarray(pmap.values, float)
+    names = list(_CLASS_COLOURS)
+    code = np.empty((v.size, u.size))
+    for i, (row, per) in enumerate(zip(pmap.kinds, np.asarray(pmap.periods))):
+        for j, (k, p) in enumerate(zip(row, per)):
+            code[i, j] = names.index(k if k != "periodic" else ("period 1" if p == 1 else "period >= 2"))
+    fig = _new_figure(11.0, 4.2)
+    left, right = fig.subplots(1, 2)
+
+    def edges(x):
+        """Cell edges around sorted centres (a lone centre gets a cell of +-5 %)."""
+        if x.size == 1:
+            h = 0.05 * abs(x[0]) or 0.5
+            return np.array([x[0] - h, x[0] + h])
+        mid = (x[1:] + x[:-1]) / 2
+        return np.concatenate(([2 * x[0] - mid[0]], mid, [2 * x[-1] - mid[-1]]))
+
+    ue, ve = edges(np.sort(u)), edges(np.sort(v))
+    ou, ov = np.argsort(u), np.argsort(v)
+    left.pcolormesh(ue, ve, code[ov][:, ou], cmap=ListedColormap(list(_CLASS_COLOURS.values())),
+                    vmin=-0.5, vmax=len(names) - 0.5)
+    left.legend(handles=[Patch(color=c, label=n) for n, c in _CLASS_COLOURS.items()],
+                fontsize="x-small", loc="upper right")
+    K = np.asarray(pmap.K, float)[ov][:, ou]
+    mesh = right.pcolormesh(ue, ve, np.ma.masked_invalid(K), cmap="viridis", vmin=0, vmax=1)
+    right.set_facecolor("0.85")
+    fig.colorbar(mesh, ax=right, label="K (grey: undefined, period 1)")
+    for ax, t in ((left, "class"), (right, "K of the 0-1 test")):
+        ax.set_xlabel(r"$u_0$ [V]")
+        ax.set_ylabel(f"{pmap.name} [{pmap.unit}]")
+        ax.set_title(t, fontsize="medium")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path, force)
