@@ -13,9 +13,13 @@ continues quasi-statically through those warm-up steps, which are the last
 voltages of the segment before. Where the two meet, the overlap points must
 lie on the same attractor (:func:`pipeline.orbits.same_attractor`): then the
 segment continues the same branch the sequential sweep would. Where they do
-not, two attractors coexist there; the sweep reports it
+not, both states run ``confirm_s`` longer (one may still be settling); if
+they still differ, two attractors coexist there: the sweep reports it
 (:attr:`Sweep.coexisting`) and, with ``repair``, reruns the segment from the
-previous segment's last state, which is exactly what the sequential sweep does.
+previous segment's last state, which is exactly what the sequential sweep
+does. Every other disagreement met on the way (an earlier warm-up step, the
+first pass of a rerun segment, which followed the other branch) is reported
+too, confirmed or not.
 
 The cut depends only on the settings, never on the number of workers, so any
 executor gives the same result to the last bit: the local cores (threads: the
@@ -43,6 +47,10 @@ CLASSES = ("periodic", "quasi-periodic", "chaotic")
 # From the paper's state at rest, -9.5 V needs ~1000 s to settle onto its
 # period-4 orbit (docs/reproduction.md); a neighbouring steady state is much nearer.
 START_TRANSIENT_S = 1000.0
+# Two runs that disagree at one voltage both continue this much longer before
+# the disagreement counts as two attractors: a torus or a chaotic set reached
+# from far away can take thousands of seconds to settle (docs/reproduction.md).
+CONFIRM_S = 2000.0
 
 
 @dataclass(frozen=True)
@@ -57,7 +65,8 @@ class SweepSettings:
     ``start_transient_s`` instead of ``transient_s``: from rest the motion
     settles more slowly than from a neighbouring steady state.
     ``segment_points=None`` runs the whole sweep as one segment (the plain
-    sequential sweep).
+    sequential sweep). Where two runs at one voltage disagree, both continue
+    ``confirm_s`` more seconds before the disagreement counts (0: at once).
     """
 
     start_V: float
@@ -69,6 +78,7 @@ class SweepSettings:
     segment_points: int | None = 30
     overlap_points: int = 3
     repair: bool = True
+    confirm_s: float = CONFIRM_S
     y0: tuple | None = None
     seed: int = 0
     n_max: int = 16
@@ -76,14 +86,14 @@ class SweepSettings:
     atol: float = DEFAULT_ATOL
 
     def __post_init__(self):
-        for name in ("start_V", "stop_V", "step_V", "transient_s", "start_transient_s"):
+        for name in ("start_V", "stop_V", "step_V", "transient_s", "start_transient_s", "confirm_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise RigError(f"must be a finite number, got {v!r}", field=name)
         if self.step_V <= 0:
             raise RigError(f"must be positive (the direction comes from start and stop), got "
                            f"{self.step_V!r} V", field="step_V")
-        for name in ("transient_s", "start_transient_s"):
+        for name in ("transient_s", "start_transient_s", "confirm_s"):
             if getattr(self, name) < 0:
                 raise RigError(f"must be >= 0 s, got {getattr(self, name)!r}", field=name)
         if int(self.revolutions) < 8:
@@ -125,6 +135,7 @@ class SweepPoint:
     state: SteadyState = field(repr=False)
     segment: int = 0
     warmup: bool = False            # a warm-up step of its segment
+    y_final: tuple = field(default=(), repr=False)   # state at the end of this voltage's run
 
 
 @dataclass(frozen=True)
@@ -147,6 +158,7 @@ class Coexistence:
     period: int | None
     K: float
     detail: str                     # how it was reached and how it differs
+    confirmed: bool = False         # both settled periodic, or still different after confirm_s more
 
 
 @dataclass(frozen=True)
@@ -263,8 +275,8 @@ def _run_segment(task: _Segment, on_point=None) -> _SegmentResult:
         points.append(SweepPoint(float(u0), state.kind, state.period, float(state.K),
                                  float(state.confidence), state.reason,
                                  mean_crank_speed(s.sections), s.sections, state,
-                                 task.index, j < task.n_warm))
-        y = tuple(float(v) for v in s.y_final)
+                                 task.index, j < task.n_warm, tuple(float(v) for v in s.y_final)))
+        y = points[-1].y_final
         simulated += s.t_final_s
         if on_point is not None:
             on_point()
@@ -328,8 +340,45 @@ def _compare_overlap(prev: _SegmentResult, cur: _SegmentResult):
     return out
 
 
-def _other(p: SweepPoint, how: str, why: str) -> Coexistence:
-    return Coexistence(p.u0_V, p.kind, p.period, p.K, f"{how}: {why}")
+@dataclass(frozen=True)
+class _Confirm:
+    """Continue two states at one voltage and compare again (plain data, for any executor)."""
+
+    params: dict
+    u0_V: float
+    y_a: tuple
+    y_b: tuple
+    extra_s: float
+    revolutions: int
+    seed: int
+    n_max: int
+    rtol: float
+    atol: float
+
+
+def _run_confirm(task: _Confirm, on_point=None):
+    """(same, why, simulated s): both states run ``extra_s`` s more, then compared."""
+    params = params_from_mapping(task.params)
+    runs = []
+    for y in (task.y_a, task.y_b):
+        s = settle(params, task.u0_V, y, transient_s=task.extra_s, revolutions=task.revolutions,
+                   rtol=task.rtol, atol=task.atol)
+        runs.append((s, classify_steady_state(s.sections, seed=task.seed, n_max=task.n_max)))
+        if on_point is not None:
+            on_point()
+    (sa, ca), (sb, cb) = runs
+    ok, why = same_attractor(sa.sections, sb.sections, ca, cb)
+    return ok, why, sa.t_final_s + sb.t_final_s
+
+
+# A periodic orbit the classifier calls settled (confidence at least this; a
+# settling one gets half) does not change with more time: two such orbits of
+# different periods, or apart, need no confirming run.
+SETTLED_CONFIDENCE = 0.9
+
+
+def _settled_periodic(a: SweepPoint, b: SweepPoint) -> bool:
+    return all(p.kind == "periodic" and p.confidence >= SETTLED_CONFIDENCE for p in (a, b))
 
 
 def _execute(lines, executor=None, workers=None, progress=None):
@@ -345,70 +394,117 @@ def _execute(lines, executor=None, workers=None, progress=None):
             executor = _Inline()
         else:
             executor = own_pool = ThreadPoolExecutor(max_workers=min(n, len(tasks)))
-    # per-voltage progress where the worker shares our memory; else per segment
+    # per-voltage progress where the worker shares our memory; else per task
     in_process = isinstance(executor, (_Inline, ThreadPoolExecutor))
 
-    def submit(task):
+    def submit(fn, task, n_points):
         if in_process:
-            return executor.submit(_run_segment, task, counter.point)
-        f = executor.submit(_run_segment, task)
-        f.add_done_callback(lambda _f, n=len(task.u0_V): counter.point(n) if not _f.exception() else None)
+            return executor.submit(fn, task, counter.point)
+        f = executor.submit(fn, task)
+        f.add_done_callback(lambda _f: None if _f.exception() else counter.point(n_points))
         return f
 
+    def confirm(line, u0, ya, yb):
+        s = lines[line][1]
+        counter.add_total(2)
+        return submit(_run_confirm, _Confirm(plans[line][0].params, u0, ya, yb,
+                                             float(s.confirm_s), int(s.revolutions), int(s.seed),
+                                             int(s.n_max), float(s.rtol), float(s.atol)), 2)
+
+    simulated = {i: 0.0 for i in range(len(lines))}
+    joins = {i: [] for i in range(len(lines))}
+    coexisting = {i: [] for i in range(len(lines))}
+    candidates = []       # (line, sweep's point, other point, how it was reached, why)
     try:
-        futures = {(t.line, t.index): submit(t) for t in tasks}
+        futures = {(t.line, t.index): submit(_run_segment, t, len(t.u0_V)) for t in tasks}
         wait(list(futures.values()))
         results = {key: f.result() for key, f in futures.items()}
         first_pass = dict(results)
-        joins = {i: [] for i in range(len(lines))}
-        coexisting = {i: [] for i in range(len(lines))}
-        simulated = {i: 0.0 for i in range(len(lines))}
         for r in results.values():
             simulated[r.line] += r.simulated_s
-        # Joins in sweep order. A disagreeing join is rerun from the previous
-        # segment's state; reruns of different lines go out together.
+        # Joins in sweep order, all lines in step. At a disagreeing join both
+        # states run confirm_s more; if they still differ, the segment is
+        # rerun from the previous segment's last state.
         next_join = {i: 1 for i in range(len(lines))}
         while True:
-            reruns = {}
+            pending = {}
             for line, plan in enumerate(plans):
-                s = lines[line][1]
                 while next_join[line] < len(plan):
                     i = next_join[line]
-                    prev, cur = results[(line, i - 1)], results[(line, i)]
-                    pairs = _compare_overlap(prev, cur)
-                    for ref, w, ok, why in pairs:
-                        if not ok:
-                            coexisting[line].append(_other(
-                                w, f"segment {i}'s warm-up from the initial state", why))
+                    pairs = _compare_overlap(results[(line, i - 1)], results[(line, i)])
+                    how = f"segment {i}'s warm-up from the initial state"
+                    candidates += [(line, ref, w, how, why) for ref, w, ok, why in pairs[:-1] if not ok]
                     ref, w, ok, why = pairs[-1]
-                    if ok or not s.repair:
-                        joins[line].append(Join(i, w.u0_V, ok, False, why))
+                    if ok:
+                        joins[line].append(Join(i, w.u0_V, True, False, why))
                         next_join[line] += 1
                         continue
-                    joins[line].append(Join(i, w.u0_V, False, True, why))
-                    task = plan[i]
-                    rerun = replace(task, u0_V=task.u0_V[task.n_warm:], n_warm=0, y0=prev.y_final,
-                                    from_start=False)
-                    counter.add_total(len(rerun.u0_V))
-                    reruns[(line, i)] = submit(rerun)
+                    pending[line] = (i, ref, w, why)
                     break
-            if not reruns:
+            if not pending:
                 break
+            checks = {line: confirm(line, w.u0_V, ref.y_final, w.y_final)
+                      for line, (i, ref, w, why) in pending.items()
+                      if lines[line][1].confirm_s > 0 and not _settled_periodic(ref, w)}
+            wait(list(checks.values()))
+            reruns = {}
+            for line, (i, ref, w, why) in pending.items():
+                s = lines[line][1]
+                if line in checks:
+                    same, why2, sim = checks[line].result()
+                    simulated[line] += sim
+                    if same:
+                        joins[line].append(Join(i, w.u0_V, True, False,
+                                                f"{why}; after a further {s.confirm_s:g} s: {why2}"))
+                        next_join[line] += 1
+                        continue
+                    why = f"{why}; still after a further {s.confirm_s:g} s: {why2}"
+                settled = _settled_periodic(ref, w)
+                if settled:
+                    why += "; both settled periodic orbits"
+                coexisting[line].append(Coexistence(
+                    w.u0_V, w.kind, w.period, w.K, f"segment {i}'s warm-up from the initial "
+                    f"state: {why}", line in checks or settled))
+                joins[line].append(Join(i, w.u0_V, False, s.repair, why))
+                if not s.repair:
+                    next_join[line] += 1
+                    continue
+                task = plans[line][i]
+                rerun = replace(task, u0_V=task.u0_V[task.n_warm:], n_warm=0,
+                                y0=results[(line, i - 1)].y_final, from_start=False)
+                counter.add_total(len(rerun.u0_V))
+                reruns[(line, i)] = submit(_run_segment, rerun, len(rerun.u0_V))
             wait(list(reruns.values()))
             for key, f in reruns.items():
                 r = f.result()
                 simulated[r.line] += r.simulated_s
-                # the first pass of this segment followed another branch: keep what differs
+                # the first pass of this segment followed another branch: what differs coexists
                 old = {p.u0_V: p for p in first_pass[key].points if not p.warmup}
                 for p in r.points:
                     q = old[p.u0_V]
                     ok, why = same_attractor(p.sections, q.sections, p.state, q.state)
                     if not ok:
-                        coexisting[key[0]].append(_other(
-                            q, f"segment {key[1]} from its own warm-up", why))
-                # the rerun's points, with the warm-up points of the first pass dropped
+                        candidates.append((key[0], p, q, f"segment {key[1]} from its own warm-up", why))
                 results[key] = r
                 next_join[key[0]] = key[1] + 1
+        # the other disagreements: confirmed (or not) all at once
+        checks = [confirm(line, ref.u0_V, ref.y_final, other.y_final)
+                  if lines[line][1].confirm_s > 0 and not _settled_periodic(ref, other) else None
+                  for line, ref, other, how, why in candidates]
+        wait([c for c in checks if c is not None])
+        for (line, ref, other, how, why), check in zip(candidates, checks):
+            s = lines[line][1]
+            confirmed = _settled_periodic(ref, other)
+            if confirmed:
+                why += "; both settled periodic orbits"
+            if check is not None:
+                same, why2, sim = check.result()
+                simulated[line] += sim
+                confirmed = not same
+                why = (f"{why}; {'still' if confirmed else 'the same'} after a further "
+                       f"{s.confirm_s:g} s: {why2}")
+            coexisting[line].append(Coexistence(other.u0_V, other.kind, other.period, other.K,
+                                                f"{how}: {why}", confirmed))
     finally:
         if own_pool is not None:
             own_pool.shutdown()

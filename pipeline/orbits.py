@@ -346,7 +346,8 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
 
 
 def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectrum | None = None,
-                          n_max: int = 16, resolution_rad: float = 0.0, atol_rad: float = 1e-6,
+                          n_max: int = 16, resolution_rad: float = 0.0,
+                          resolution_rad_s: float = 0.0, atol_rad: float = 1e-6,
                           alpha: float = 0.01, seed: int = 0) -> SteadyState:
     """Classify a steady state from its Poincare points.
 
@@ -357,6 +358,9 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         wrapped section phi.
     spectrum: a Welch spectrum of phi, used as supporting evidence.
     n_max: largest period looked for (in crank revolutions).
+    resolution_rad_s: the same for phi_dot (rad/s), e.g. what a derivative
+        filter makes of one encoder step; without it, the serially correlated
+        error of a derivative of quantised data reads as drift.
     resolution_rad: resolution of phi (e.g. an encoder step); scatter below it
         is not resolved.  atol_rad: the same for computed data (integrator
         error).  alpha: false-alarm probability of each statistical test.
@@ -379,7 +383,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         raise RigError("the crank does not turn (mean |theta_dot| = 0)", field="sections.theta_dot")
     phi = phi_on_circle(phi)
     v = phi_dot / omega                    # rad of phi per rad of crank
-    floor = np.array([max(resolution_rad, atol_rad), atol_rad])
+    floor = np.array([max(resolution_rad, atol_rad), max(resolution_rad_s / omega, atol_rad)])
     n_top = min(n_max, N // 3)             # at least 3 points per cluster
     notes: list[str] = []
     if n_top < n_max:
@@ -517,6 +521,12 @@ SAME_ORBIT_ATOL_RAD = 1e-3
 # and for two samples of unequal density; a different attractor is many
 # spacings away.
 SAME_CLOUD_FACTOR = 3.0
+# But 1000 points of a torus near a p/q resonance bunch into q arcs, and two
+# samples of one torus can then lie a few spacings apart on the same curve
+# (0.006 rad at -10.09 V, unchanged after 10,000 s more). Below 0.01 rad two
+# sets are the same for the bifurcation diagram, whose phi axis spans 2 pi
+# (0.01 rad is about one pixel of Fig. 7).
+SAME_CLOUD_ATOL_RAD = 0.01
 
 
 def _plane(sections, centre_rad, omega):
@@ -536,8 +546,8 @@ def same_attractor(a, b, state_a: SteadyState, state_b: SteadyState) -> tuple[bo
     orbit does not matter). Other attractors agree when the two point clouds
     interleave: the median distance from a point of one to the nearest point
     of the other is at most ``SAME_CLOUD_FACTOR`` times the median spacing
-    within either. Distances are in (phi on the circle, phi_dot / mean
-    |theta_dot|), rad.
+    within either, or below ``SAME_CLOUD_ATOL_RAD``. Distances are in (phi on
+    the circle, phi_dot / mean |theta_dot|), rad.
     """
     if state_a.kind != state_b.kind:
         return False, f"{_verdict(state_a)} against {_verdict(state_b)}"
@@ -561,9 +571,11 @@ def same_attractor(a, b, state_a: SteadyState, state_b: SteadyState) -> tuple[bo
     d_ba = np.median(cKDTree(pa).query(pb)[0])
     own = max(np.median(cKDTree(pa).query(pa, k=2)[0][:, 1]),
               np.median(cKDTree(pb).query(pb, k=2)[0][:, 1]))
-    ok = bool(max(d_ab, d_ba) <= SAME_CLOUD_FACTOR * own)
-    return ok, (f"{state_a.kind}, median distance to the other set {max(d_ab, d_ba):.2g} rad, "
-                f"{'within' if ok else 'beyond'} {SAME_CLOUD_FACTOR:g} x the spacing {own:.2g} rad")
+    tol = max(SAME_CLOUD_FACTOR * own, SAME_CLOUD_ATOL_RAD)
+    ok = bool(max(d_ab, d_ba) <= tol)
+    return ok, (f"{state_a.kind}, median distance to the other set {max(d_ab, d_ba):.2g} rad "
+                f"({'within' if ok else 'beyond'} {tol:.2g} rad: {SAME_CLOUD_FACTOR:g} x the "
+                f"spacing {own:.2g} rad, at least {SAME_CLOUD_ATOL_RAD:g} rad)")
 
 
 def _verdict(state: SteadyState) -> str:

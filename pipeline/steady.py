@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.signal import savgol_coeffs, savgol_filter
 
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections, simulate
@@ -34,6 +34,10 @@ REVOLUTIONS = 1000           # section points kept: N = 1000 for the 0-1 test (d
 # averages an encoder step of 1.5e-3 rad down to ~0.03 rad/s of phi_dot noise,
 # while the pendulum (~1.2 Hz, harmonics to ~20 Hz) barely changes over it.
 DERIVATIVE_WINDOW_S = 0.01
+# Below the break-away voltage the smoothed dry friction at O (arctan with
+# eps_O = 1000 s/rad) still lets the crank creep, at mrad/s: not turning, for
+# a steady state counted in revolutions (one per minute at this floor).
+MIN_CRANK_SPEED_RAD_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -63,15 +67,17 @@ def _take(sec: Sections, n: int) -> Sections:
     return Sections(**{f: getattr(sec, f)[:n] for f in ("t", "k", "theta", "phi", "theta_dot", "phi_dot")})
 
 
-def _revolution_time(sec: Sections, y, u0_V) -> float:
-    """Seconds per crank revolution: from the last sections, else from the crank speed."""
+def _revolution_time(sec: Sections, y, u0_V, t_end_s) -> float:
+    """Seconds per crank revolution: from the last sections if they are recent, else from the speed."""
+    speed = abs(float(y[2]))
     if len(sec) >= 3:
         m = min(len(sec), 50)
-        return float((sec.t[-1] - sec.t[-m]) / (m - 1))
-    speed = abs(float(y[2]))
-    if speed < 1e-3:
-        raise RigError(f"the crank does not turn at u0 = {u0_V:g} V (no section in the transient, "
-                       f"crank speed {speed:.2g} rad/s)", field="u0")
+        t_rev = float((sec.t[-1] - sec.t[-m]) / (m - 1))
+        if t_end_s - sec.t[-1] <= 3 * t_rev:     # still turning at that rate
+            return t_rev
+    if speed < MIN_CRANK_SPEED_RAD_S:
+        raise RigError(f"the crank does not turn at u0 = {u0_V:g} V (crank speed {speed:.2g} "
+                       f"rad/s at t = {t_end_s:g} s)", field="u0")
     return TWO_PI / speed
 
 
@@ -94,7 +100,7 @@ def settle(params: Params, u0_V: float, y0=None, *, transient_s: float = SWEEP_T
     if transient_s > 0:
         res = _run(params, u0_V, y, 0.0, transient_s, rtol, atol)
         t, y, nsteps = transient_s, res.y_final, res.nsteps
-        t_rev = _revolution_time(res.sections, y, u0_V)
+        t_rev = _revolution_time(res.sections, y, u0_V, t)
     parts, have = [], 0
     while have < revolutions:
         # without a transient, a short first run tells the crank speed
@@ -107,7 +113,7 @@ def settle(params: Params, u0_V: float, y0=None, *, transient_s: float = SWEEP_T
         parts.append(res.sections)
         have += len(res.sections)
         if t_rev is None:
-            t_rev = _revolution_time(res.sections, y, u0_V)
+            t_rev = _revolution_time(res.sections, y, u0_V, t)
     sec = _take(_concat_sections(parts), revolutions)
     return Settled(sec, np.asarray(y, dtype=float), t, nsteps)
 
@@ -227,10 +233,13 @@ def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int 
                        "confidence)", path=source or None, field="theta_rad")
     enc = rec.meta.encoder
     resolution = TWO_PI / enc.phi_counts_per_rev if enc is not None else 0.0
+    # what the derivative makes of one count: the step times the filter's gain
+    # (the std of the error is this over sqrt(12), as for phi itself)
+    gain = np.linalg.norm(savgol_coeffs(window, 3, deriv=1, delta=dt, use="dot"))
     rate = 1.0 / dt
     spectrum = power_spectrum(phi_on_circle(phi), rate)
-    state = classify_steady_state(sec, spectrum=spectrum, resolution_rad=resolution, seed=seed,
-                                  n_max=n_max)
+    state = classify_steady_state(sec, spectrum=spectrum, resolution_rad=resolution,
+                                  resolution_rad_s=resolution * gain, seed=seed, n_max=n_max)
     notes = []
     if len(sec) < REVOLUTIONS:
         notes.append(f"{len(sec)} crank revolutions in the recording after the transient; "

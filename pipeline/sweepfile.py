@@ -81,6 +81,9 @@ def _write_group(g, sw: Sweep) -> None:
     g["noise_rad"] = np.array([p.state.noise_rad for p in pts])
     g["segment"] = np.array([p.segment for p in pts], dtype=np.int64)
     g.create_dataset("reason", data=np.array([p.reason for p in pts], dtype=object), dtype=_STR)
+    width = max((len(p.y_final) for p in pts), default=4)
+    g["y_final"] = np.array([p.y_final if len(p.y_final) else (np.nan,) * width for p in pts],
+                            dtype=float).reshape(len(pts), width)
     s = g.create_group("sections")
     s["point"] = np.concatenate([np.full(len(p.sections), i, np.int64) for i, p in enumerate(pts)])
     for name, attr in (("t_s", "t"), ("k", "k"), ("phi_rad", "phi"), ("phi_dot_rad_s", "phi_dot"),
@@ -97,6 +100,7 @@ def _write_group(g, sw: Sweep) -> None:
     c.create_dataset("class", data=np.array([x.kind for x in sw.coexisting], dtype=object), dtype=_STR)
     c["period"] = np.array([x.period or 0 for x in sw.coexisting], dtype=np.int64)
     c["K"] = np.array([x.K for x in sw.coexisting], dtype=float)
+    c["confirmed"] = np.array([x.confirmed for x in sw.coexisting], dtype=bool)
     c.create_dataset("detail", data=np.array([x.detail for x in sw.coexisting], dtype=object),
                      dtype=_STR)
 
@@ -125,9 +129,10 @@ def _read_group(g, path) -> Sweep:
         joins = [Join(int(a), float(b), bool(x), bool(y), d) for a, b, x, y, d in
                  zip(j["segment"][()], j["u0_V"][()], j["agree"][()], j["repaired"][()],
                      _text(j["detail"]))]
-        coex = [Coexistence(float(a), k, int(p) or None, float(kk), d) for a, k, p, kk, d in
-                zip(c["u0_V"][()], _text(c["class"]), c["period"][()], c["K"][()],
-                    _text(c["detail"]))]
+        coex = [Coexistence(float(a), k, int(p) or None, float(kk), d, bool(x))
+                for a, k, p, kk, d, x in zip(c["u0_V"][()], _text(c["class"]), c["period"][()],
+                                             c["K"][()], _text(c["detail"]), c["confirmed"][()])]
+        y_final = g["y_final"][()]
         n_segments = int(g.attrs["n_segments"])
         sim, wall = float(g.attrs["simulated_s"]), float(g.attrs["wall_s"])
         label = str(g.attrs["label"])
@@ -143,7 +148,8 @@ def _read_group(g, path) -> Sweep:
         p = int(period[i]) or None
         state = SteadyState(kinds[i], p, float(conf[i]), reasons[i], float(K[i]), float(noise[i]))
         points.append(SweepPoint(float(u0[i]), kinds[i], p, float(K[i]), float(conf[i]), reasons[i],
-                                 float(thd[i]), sec, state, int(seg[i]), False))
+                                 float(thd[i]), sec, state, int(seg[i]), False,
+                                 tuple(float(v) for v in y_final[i])))
     return Sweep(settings, params, points, joins, coex, n_segments, sim, wall, label)
 
 
