@@ -19,7 +19,7 @@ they still differ, two attractors coexist there: the sweep reports it
 previous segment's last state, which is exactly what the sequential sweep
 does. Every other disagreement met on the way (an earlier warm-up step, the
 first pass of a rerun segment, which followed the other branch) is reported
-too, confirmed or not.
+too; it is confirmed the same way with ``confirm_all``.
 
 The cut depends only on the settings, never on the number of workers, so any
 executor gives the same result to the last bit: the local cores (threads: the
@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from concurrent.futures import Executor, Future, ThreadPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -65,8 +65,11 @@ class SweepSettings:
     ``start_transient_s`` instead of ``transient_s``: from rest the motion
     settles more slowly than from a neighbouring steady state.
     ``segment_points=None`` runs the whole sweep as one segment (the plain
-    sequential sweep). Where two runs at one voltage disagree, both continue
-    ``confirm_s`` more seconds before the disagreement counts (0: at once).
+    sequential sweep). Where two runs at one voltage disagree at a join, both
+    continue ``confirm_s`` more seconds before the disagreement counts (0: at
+    once); the disagreements that decide nothing (earlier warm-up steps, the
+    first pass of a rerun segment) are confirmed the same way only with
+    ``confirm_all``, since each costs two runs.
     """
 
     start_V: float
@@ -79,6 +82,7 @@ class SweepSettings:
     overlap_points: int = 3
     repair: bool = True
     confirm_s: float = CONFIRM_S
+    confirm_all: bool = False
     y0: tuple | None = None
     seed: int = 0
     n_max: int = 16
@@ -158,7 +162,9 @@ class Coexistence:
     period: int | None
     K: float
     detail: str                     # how it was reached and how it differs
-    confirmed: bool = False         # both settled periodic, or still different after confirm_s more
+    # both settled periodic, or still different after both ran confirm_s more (a
+    # transient slower than that, near a bifurcation, can still pass as confirmed)
+    confirmed: bool = False
 
 
 @dataclass(frozen=True)
@@ -382,7 +388,12 @@ def _settled_periodic(a: SweepPoint, b: SweepPoint) -> bool:
 
 
 def _execute(lines, executor=None, workers=None, progress=None):
-    """Run the sweeps ``lines`` (list of (Params, SweepSettings, label)) on one executor."""
+    """Run the sweeps ``lines`` (list of (Params, SweepSettings, label)) on one executor.
+
+    Event-driven: a join is checked as soon as both its segments are back, so
+    a confirming run or a rerun overlaps the segments still running. The
+    outcome does not depend on the order in which work comes back.
+    """
     t_start = time.perf_counter()
     plans = [_plan(i, p, s) for i, (p, s, _) in enumerate(lines)]
     tasks = [t for plan in plans for t in plan]
@@ -397,129 +408,161 @@ def _execute(lines, executor=None, workers=None, progress=None):
     # per-voltage progress where the worker shares our memory; else per task
     in_process = isinstance(executor, (_Inline, ThreadPoolExecutor))
 
-    def submit(fn, task, n_points):
-        if in_process:
-            return executor.submit(fn, task, counter.point)
-        f = executor.submit(fn, task)
-        f.add_done_callback(lambda _f: None if _f.exception() else counter.point(n_points))
-        return f
-
-    def confirm(line, u0, ya, yb):
-        s = lines[line][1]
-        counter.add_total(2)
-        return submit(_run_confirm, _Confirm(plans[line][0].params, u0, ya, yb,
-                                             float(s.confirm_s), int(s.revolutions), int(s.seed),
-                                             int(s.n_max), float(s.rtol), float(s.atol)), 2)
-
-    simulated = {i: 0.0 for i in range(len(lines))}
+    inflight = {}         # future -> (what it is, its context)
+    results, first_pass = {}, {}
+    simulated = {i: [] for i in range(len(lines))}
     joins = {i: [] for i in range(len(lines))}
     coexisting = {i: [] for i in range(len(lines))}
-    candidates = []       # (line, sweep's point, other point, how it was reached, why)
-    try:
-        futures = {(t.line, t.index): submit(_run_segment, t, len(t.u0_V)) for t in tasks}
-        wait(list(futures.values()))
-        results = {key: f.result() for key, f in futures.items()}
-        first_pass = dict(results)
-        for r in results.values():
-            simulated[r.line] += r.simulated_s
-        # Joins in sweep order, all lines in step. At a disagreeing join both
-        # states run confirm_s more; if they still differ, the segment is
-        # rerun from the previous segment's last state.
-        next_join = {i: 1 for i in range(len(lines))}
-        while True:
-            pending = {}
-            for line, plan in enumerate(plans):
-                while next_join[line] < len(plan):
-                    i = next_join[line]
-                    pairs = _compare_overlap(results[(line, i - 1)], results[(line, i)])
-                    how = f"segment {i}'s warm-up from the initial state"
-                    candidates += [(line, ref, w, how, why) for ref, w, ok, why in pairs[:-1] if not ok]
-                    ref, w, ok, why = pairs[-1]
-                    if ok:
-                        joins[line].append(Join(i, w.u0_V, True, False, why))
-                        next_join[line] += 1
-                        continue
-                    pending[line] = (i, ref, w, why)
-                    break
-            if not pending:
-                break
-            checks = {line: confirm(line, w.u0_V, ref.y_final, w.y_final)
-                      for line, (i, ref, w, why) in pending.items()
-                      if lines[line][1].confirm_s > 0 and not _settled_periodic(ref, w)}
-            wait(list(checks.values()))
-            reruns = {}
-            for line, (i, ref, w, why) in pending.items():
-                s = lines[line][1]
-                if line in checks:
-                    same, why2, sim = checks[line].result()
-                    simulated[line] += sim
-                    if same:
-                        joins[line].append(Join(i, w.u0_V, True, False,
-                                                f"{why}; after a further {s.confirm_s:g} s: {why2}"))
-                        next_join[line] += 1
-                        continue
-                    why = f"{why}; still after a further {s.confirm_s:g} s: {why2}"
+    next_join = {i: 1 for i in range(len(lines))}
+    waiting = {i: False for i in range(len(lines))}   # a confirm or rerun of this line's join is out
+
+    def submit(fn, task, n_points, what, context):
+        if in_process:
+            f = executor.submit(fn, task, counter.point)
+        else:
+            f = executor.submit(fn, task)
+            f.add_done_callback(lambda _f: None if _f.exception() else counter.point(n_points))
+        inflight[f] = (what, context)
+
+    def confirm(line, u0, ya, yb, what, context):
+        s = lines[line][1]
+        counter.add_total(2)
+        submit(_run_confirm, _Confirm(plans[line][0].params, u0, ya, yb, float(s.confirm_s),
+                                      int(s.revolutions), int(s.seed), int(s.n_max),
+                                      float(s.rtol), float(s.atol)), 2, what, context)
+
+    def needs_confirming(line, a, b):
+        return lines[line][1].confirm_s > 0 and not _settled_periodic(a, b)
+
+    def candidate(line, ref, other, how, why):
+        """A disagreement that decides nothing: reported, and confirmed with confirm_all."""
+        if lines[line][1].confirm_all and needs_confirming(line, ref, other):
+            confirm(line, ref.u0_V, ref.y_final, other.y_final, "candidate",
+                    (line, ref, other, how, why))
+        else:
+            settled = _settled_periodic(ref, other)
+            coexisting[line].append(Coexistence(
+                other.u0_V, other.kind, other.period, other.K,
+                f"{how}: {why}" + ("; both settled periodic orbits" if settled else ""), settled))
+
+    def disagree(line, i, ref, w, why, confirmed):
+        """The join at segment i does not hold: report, and rerun the segment (repair)."""
+        s = lines[line][1]
+        coexisting[line].append(Coexistence(w.u0_V, w.kind, w.period, w.K,
+                                            f"segment {i}'s warm-up from the initial state: {why}",
+                                            confirmed))
+        joins[line].append(Join(i, w.u0_V, False, s.repair, why))
+        if not s.repair:
+            next_join[line] += 1
+            return
+        task = plans[line][i]
+        rerun = replace(task, u0_V=task.u0_V[task.n_warm:], n_warm=0,
+                        y0=results[(line, i - 1)].y_final, from_start=False)
+        counter.add_total(len(rerun.u0_V))
+        submit(_run_segment, rerun, len(rerun.u0_V), "rerun", (line, i))
+        waiting[line] = True
+
+    def advance(line):
+        """Check the joins of this line, in order, as far as the results allow."""
+        plan = plans[line]
+        while not waiting[line] and next_join[line] < len(plan):
+            i = next_join[line]
+            if (line, i - 1) not in results or (line, i) not in results:
+                return
+            pairs = _compare_overlap(results[(line, i - 1)], results[(line, i)])
+            for ref, w, ok, why in pairs[:-1]:
+                if not ok:
+                    candidate(line, ref, w, f"segment {i}'s warm-up from the initial state", why)
+            ref, w, ok, why = pairs[-1]
+            if ok:
+                joins[line].append(Join(i, w.u0_V, True, False, why))
+                next_join[line] += 1
+            elif needs_confirming(line, ref, w):
+                confirm(line, w.u0_V, ref.y_final, w.y_final, "join", (line, i, ref, w, why))
+                waiting[line] = True
+            else:
                 settled = _settled_periodic(ref, w)
-                if settled:
-                    why += "; both settled periodic orbits"
-                coexisting[line].append(Coexistence(
-                    w.u0_V, w.kind, w.period, w.K, f"segment {i}'s warm-up from the initial "
-                    f"state: {why}", line in checks or settled))
-                joins[line].append(Join(i, w.u0_V, False, s.repair, why))
-                if not s.repair:
-                    next_join[line] += 1
-                    continue
-                task = plans[line][i]
-                rerun = replace(task, u0_V=task.u0_V[task.n_warm:], n_warm=0,
-                                y0=results[(line, i - 1)].y_final, from_start=False)
-                counter.add_total(len(rerun.u0_V))
-                reruns[(line, i)] = submit(_run_segment, rerun, len(rerun.u0_V))
-            wait(list(reruns.values()))
-            for key, f in reruns.items():
-                r = f.result()
-                simulated[r.line] += r.simulated_s
-                # the first pass of this segment followed another branch: what differs coexists
-                old = {p.u0_V: p for p in first_pass[key].points if not p.warmup}
-                for p in r.points:
-                    q = old[p.u0_V]
-                    ok, why = same_attractor(p.sections, q.sections, p.state, q.state)
-                    if not ok:
-                        candidates.append((key[0], p, q, f"segment {key[1]} from its own warm-up", why))
-                results[key] = r
-                next_join[key[0]] = key[1] + 1
-        # the other disagreements: confirmed (or not) all at once
-        checks = [confirm(line, ref.u0_V, ref.y_final, other.y_final)
-                  if lines[line][1].confirm_s > 0 and not _settled_periodic(ref, other) else None
-                  for line, ref, other, how, why in candidates]
-        wait([c for c in checks if c is not None])
-        for (line, ref, other, how, why), check in zip(candidates, checks):
-            s = lines[line][1]
-            confirmed = _settled_periodic(ref, other)
-            if confirmed:
-                why += "; both settled periodic orbits"
-            if check is not None:
-                same, why2, sim = check.result()
-                simulated[line] += sim
-                confirmed = not same
-                why = (f"{why}; {'still' if confirmed else 'the same'} after a further "
-                       f"{s.confirm_s:g} s: {why2}")
-            coexisting[line].append(Coexistence(other.u0_V, other.kind, other.period, other.K,
-                                                f"{how}: {why}", confirmed))
+                disagree(line, i, ref, w, why + ("; both settled periodic orbits" if settled else ""),
+                         settled)
+
+    def handle(what, context, value):
+        if what == "segment":
+            results[context] = first_pass[context] = value
+            simulated[value.line].append(value.simulated_s)
+            advance(value.line)
+        elif what == "join":
+            line, i, ref, w, why = context
+            same, why2, sim = value
+            simulated[line].append(sim)
+            waiting[line] = False
+            t = lines[line][1].confirm_s
+            if same:
+                joins[line].append(Join(i, w.u0_V, True, False,
+                                        f"{why}; after a further {t:g} s: {why2}"))
+                next_join[line] += 1
+            else:
+                disagree(line, i, ref, w, f"{why}; still after a further {t:g} s: {why2}", True)
+            advance(line)
+        elif what == "rerun":
+            line, i = context
+            simulated[line].append(value.simulated_s)
+            # the first pass of this segment followed another branch: what differs coexists
+            old = {p.u0_V: p for p in first_pass[context].points if not p.warmup}
+            for p in value.points:
+                q = old[p.u0_V]
+                ok, why = same_attractor(p.sections, q.sections, p.state, q.state)
+                if not ok:
+                    candidate(line, p, q, f"segment {i} from its own warm-up", why)
+            results[context] = value
+            next_join[line] = i + 1
+            waiting[line] = False
+            advance(line)
+        else:   # a candidate confirmed or not
+            line, ref, other, how, why = context
+            same, why2, sim = value
+            simulated[line].append(sim)
+            t = lines[line][1].confirm_s
+            coexisting[line].append(Coexistence(
+                other.u0_V, other.kind, other.period, other.K,
+                f"{how}: {why}; {'the same' if same else 'still'} after a further {t:g} s: {why2}",
+                not same))
+
+    try:
+        for t in tasks:
+            submit(_run_segment, t, len(t.u0_V), "segment", (t.line, t.index))
+        while inflight:
+            done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=lambda f: _rank(inflight[f])):
+                what, context = inflight.pop(f)
+                handle(what, context, f.result())
+    except BaseException:
+        for f in inflight:
+            f.cancel()
+        raise
     finally:
         if own_pool is not None:
-            own_pool.shutdown()
+            own_pool.shutdown(cancel_futures=True)
     wall = time.perf_counter() - t_start
     sweeps = []
     for line, (params, s, label) in enumerate(lines):
         pts = [p for i in range(len(plans[line])) for p in results[(line, i)].points if not p.warmup]
-        sweeps.append(Sweep(s, params, pts, joins[line], sorted(coexisting[line], key=_order(s)),
-                            len(plans[line]), simulated[line], wall, label))
-    return sweeps, sum(simulated.values()), wall
+        coex = sorted(coexisting[line], key=_order(s))
+        sweeps.append(Sweep(s, params, pts, joins[line], coex, len(plans[line]),
+                            math.fsum(simulated[line]), wall, label))
+    return sweeps, math.fsum(math.fsum(v) for v in simulated.values()), wall
+
+
+def _rank(item):
+    """A fixed order for work that comes back together (segments first, by line and index)."""
+    what, context = item
+    order = ("segment", "rerun", "join", "candidate").index(what)
+    return (order, context[0], context[1] if isinstance(context[1], int) else 0)
 
 
 def _order(s: SweepSettings):
+    """Coexistence records in sweep order (the detail breaks ties, so the order is fixed)."""
     sign = 1.0 if s.direction == "up" else -1.0
-    return lambda c: sign * c.u0_V
+    return lambda c: (sign * c.u0_V, c.detail)
 
 
 def sweep(params: Params, settings: SweepSettings, *, executor: Executor | None = None,

@@ -218,8 +218,8 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
     ``coexisting`` (items with ``u0_V``), e.g. :class:`pipeline.bifurcation.Sweep`.
     Black: the section points of phi on the circle against u0; red, on the
     right axis: K of the 0-1 test; grey triangles: K undefined (period 1, the
-    section series is constant); orange ticks on top: a second attractor found
-    at that voltage.
+    section series is constant); ticks on top: a second attractor found at that
+    voltage (orange: confirmed, grey: not).
     """
     sweeps = list(sweeps)
     if not sweeps:
@@ -238,10 +238,12 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
         if undefined.any():
             ka.plot(u[undefined], np.zeros(undefined.sum()), "^", ms=2.5, color="0.6",
                     label="K undefined (period 1)")
-        coex = [c.u0_V for c in getattr(sw, "coexisting", [])]
-        if coex:
-            ka.plot(coex, np.full(len(coex), 1.12), "|", ms=6, color="tab:orange",
-                    label="a second attractor found")
+        records = list(getattr(sw, "coexisting", []))
+        for confirmed, colour, text in ((True, "tab:orange", "a second attractor (confirmed)"),
+                                        (False, "0.6", "a second attractor (not confirmed)")):
+            at = [c.u0_V for c in records if bool(getattr(c, "confirmed", True)) == confirmed]
+            if at:
+                ka.plot(at, np.full(len(at), 1.12), "|", ms=6, color=colour, label=text)
         ka.set_ylim(-0.15, 1.2)
         ka.set_ylabel("K", color="tab:red")
         ka.legend(loc="lower right", fontsize="x-small", markerscale=2)

@@ -291,6 +291,8 @@ def bifurcation_cmd(
     segment: int = typer.Option(30, "--segment", help="Voltages per parallel segment."),
     overlap: int = typer.Option(3, "--overlap", help="Warm-up voltages of a segment, checked against the one before."),
     sequential: bool = typer.Option(False, "--sequential", help="One segment: the plain sequential sweep."),
+    confirm: float = typer.Option(2000.0, "--confirm", help="Seconds both runs continue where a join disagrees."),
+    confirm_all: bool = typer.Option(False, "--confirm-all", help="Confirm every disagreement, not only at joins."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Quasi-static sweep of u0 (paper Fig. 7): section points of phi, the class, period and K at each voltage."""
@@ -306,11 +308,11 @@ def bifurcation_cmd(
     targets = [out / f"sweep-{d}.{ext}" for d in dirs for ext in ("h5", "csv")] + [out / "bifurcation.png"]
     _refuse_existing(targets, force)
     p = load_params_option(params)
-    s = _settings(u0_min, u0_max, step, transient, start_transient, revolutions, segment, overlap,
-                  sequential, (theta0, phi0, 0.0, 0.0))
-    if direction == "down":
-        from dataclasses import replace
+    from dataclasses import replace
 
+    s = replace(_settings(u0_min, u0_max, step, transient, start_transient, revolutions, segment, overlap,
+                          sequential, (theta0, phi0, 0.0, 0.0)), confirm_s=confirm, confirm_all=confirm_all)
+    if direction == "down":
         s = replace(s, start_V=u0_max, stop_V=u0_min)
     with _executor(scheduler) as executor, _progress("sweep") as progress:
         kw = dict(executor=executor, workers=workers or None, progress=progress)
@@ -328,7 +330,7 @@ def bifurcation_cmd(
                    f"{len(sw.joins)} joins disagreed")
         for c in sw.coexisting:
             typer.echo(f"  at {c.u0_V:g} V also {c.kind}" + (f" period {c.period}" if c.period else "")
-                       + f" ({c.detail})")
+                       + ("" if c.confirmed else " (not confirmed)") + f": {c.detail}")
     typer.echo(f"{wall:.1f} s wall, {sim:.3g} s simulated ({sim / wall:.3g} simulated s per wall s); "
                f"wrote {', '.join(t.name for t in targets)} in {out}")
 

@@ -115,6 +115,14 @@ def test_a_disagreeing_join_is_reported_not_hidden(threaded):
     assert all(c.confirmed for c in threaded.coexisting if c.u0_V in {j.u0_V for j in bad})
 
 
+def test_confirm_all_runs_every_disagreement_longer():
+    s = sweep(P, settings(confirm_all=True), workers=2)
+    assert s.coexisting
+    for c in s.coexisting:
+        assert "after a further 200 s" in c.detail or "both settled periodic orbits" in c.detail
+        assert c.confirmed == ("still after" in c.detail or "both settled" in c.detail)
+
+
 def test_without_repair_the_other_branch_is_kept_and_still_reported():
     s = sweep(P, settings(repair=False, confirm_s=0.0), workers=1)
     bad = [j for j in s.joins if not j.agree]
