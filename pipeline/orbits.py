@@ -242,6 +242,9 @@ class _Candidate:
     separation: float         # min distance between cluster centres, in noise units
     drift: float              # serial correlation of the residuals
     shrink: float             # return step in the last third / in the first third
+    robust: np.ndarray        # per-coordinate 1.4826 x median |residual| (std if Gaussian)
+    off: int                  # points whose residual exceeds the floor in some coordinate
+    off_max: float            # the largest residual, rad
 
 
 def _cluster_stats(phi, v, n, floor):
@@ -268,7 +271,9 @@ def _cluster_stats(phi, v, n, floor):
     # return to the next; a torus near resonance moves it steadily along an arc.
     steps = np.array_split(np.hypot(*(rn[n:] - rn[:-n]).T), 3)
     shrink = float(np.median(steps[2]) / max(np.median(steps[0]), 1e-300))
-    return _Candidate(n, sigma, sep, drift, shrink)
+    robust = 1.4826 * np.median(np.abs(res), axis=0)
+    off = int(np.any(np.abs(res) > floor, axis=1).sum())
+    return _Candidate(n, sigma, sep, drift, shrink, robust, off, float(np.abs(res).max()))
 
 
 def _unpredictability(phi, v, scale):
@@ -307,6 +312,13 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
     drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
     for c in cands:
         resolved = np.all(c.sigma <= floor)
+        # All but a few points at the floor: a kick that died out (the simulator
+        # now and then makes a 1e-6..1e-5 rad error in one step), not a drift;
+        # a torus's points spread evenly along their arcs, so its median
+        # residual is as large as its rms one.
+        kicked = not resolved and np.all(c.robust <= floor) and c.off < N / 2
+        if kicked:
+            resolved = True
         if not resolved:
             # the scatter for this n must be the noise floor seen at the best n
             F = stats.f.isf(alpha, N - c.n, N - 1)
@@ -314,7 +326,9 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             if not np.all(at_floor):
                 continue
         if c.n == 1:
-            if resolved:
+            if kicked:
+                why, conf = (f"{N - c.off} of {N} section points agree to {floor.max():.1e} rad", 1.0)
+            elif resolved:
                 why, conf = f"all {N} section points agree to {c.sigma.max():.1e} rad", 1.0
             else:
                 u = _unpredictability(phi, v, np.maximum(c.sigma, floor))
@@ -330,6 +344,9 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             conf = float(np.clip(1 - N * stats.norm.sf(c.separation / 2), 0.0, 1.0))
             why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
                    f"(needs > {2 * z_N:.1f})")
+        if kicked:
+            why += (f"; {c.off} points lie off the orbit by up to {c.off_max:.1e} rad and come "
+                    "back (a kick that dies out)")
         if not resolved and c.shrink < SETTLED_SHRINK:
             conf *= 0.5
             why += (f"; still settling (steps between returns shrink x{c.shrink:.2f} over "
@@ -435,10 +452,16 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     # unless the points still converge onto a periodic orbit (a slow focus
     # spirals like a torus, but its return steps shrink; a torus's do not)
     noise = float(np.hypot(*np.maximum(sig_min, floor)))
-    settling = next((c for c in cands if c.shrink < SETTLED_SHRINK), None)
+    settling, n = None, None
+    for c in cands:
+        if c.shrink < SETTLED_SHRINK:
+            n = _smallest_equivalent_divisor(phi, v, c.n, floor, alpha)
+            if c.n == 1 or n > 1:     # grouping by c.n must explain some of the scatter
+                settling = c
+                break
     if settling is not None:
-        return SteadyState("periodic", settling.n, 0.3, _join(
-            f"period {settling.n}, still settling: the points converge (steps between returns "
+        return SteadyState("periodic", n, 0.3, _join(
+            f"period {n}, still settling: the points converge (steps between returns "
             f"shrink x{settling.shrink:.2f} over the record) but have not arrived; "
             f"use a longer transient; {Ktxt}", notes), float(K), noise, warnings)
     if not np.isfinite(K):
@@ -463,6 +486,27 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         conf = min(conf, 0.5)
     return SteadyState(kind, None, round(conf, 3), _join(reason, notes), float(K), noise,
                        warnings)
+
+
+def _smallest_equivalent_divisor(phi, v, n, floor, alpha):
+    """The smallest divisor d of n whose groups are as tight as those of n (F-test at alpha).
+
+    Grouped by index mod a multiple of the period, the points fall into
+    clusters that coincide in sets; grouped by the period itself they are as
+    tight. So a settling period-5 orbit seen as "period 15" is period 5.
+    Judged on the last third of the record, where a settling orbit is nearest
+    its end state.
+    """
+    m = phi.size // 3
+    phi, v = phi[-m:], v[-m:]
+    c_n = _cluster_stats(phi, v, n, floor)
+    for d in range(1, n):
+        if n % d:
+            continue
+        F = stats.f.isf(alpha, m - d, m - n)
+        if np.all(_cluster_stats(phi, v, d, floor).sigma ** 2 <= F * np.maximum(c_n.sigma, floor) ** 2):
+            return d
+    return n
 
 
 def _revolution_frequency(sections, omega_rad_s):

@@ -79,7 +79,13 @@ def _draw_spectrum(ax, spectrum, f_max_hz, peaks_hz):
     if peaks_hz is not None and np.size(peaks_hz):
         for fp in np.atleast_1d(peaks_hz):
             ax.axvline(fp, color="tab:red", lw=0.5, ls=":")
-    ax.set_xlim(0, f_max_hz if f_max_hz else f[-1])
+    f_hi = f_max_hz if f_max_hz else f[-1]
+    ax.set_xlim(0, f_hi)
+    shown = p[keep & (f <= f_hi)]
+    if shown.size and shown.max() > 0:
+        # twelve decades below the top: the range a spectrum of phi shows (Fig. 5)
+        top = shown.max()
+        ax.set_ylim(max(shown[shown > 0].min(), top * 1e-12) / 3, top * 3)
     ax.set_xlabel("frequency [Hz]")
     ax.set_ylabel("PSD [unit$^2$/Hz]")
 
@@ -226,6 +232,7 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
         raise RigError("no sweep to draw", field="sweeps")
     fig = _new_figure(9.0, 3.4 * len(sweeps))
     axes = np.atleast_1d(fig.subplots(len(sweeps), 1, sharex=True, squeeze=False)[:, 0])
+    legend = {}
     for ax, sw in zip(axes, sweeps):
         u, K = np.asarray(sw.u0_V, float), np.asarray(sw.K, float)
         ax.plot(np.asarray(sw.section_u0_V), wrap_angle(np.asarray(sw.section_phi_rad)), ",",
@@ -246,12 +253,16 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
                 ka.plot(at, np.full(len(at), 1.12), "|", ms=6, color=colour, label=text)
         ka.set_ylim(-0.15, 1.2)
         ka.set_ylabel("K", color="tab:red")
-        ka.legend(loc="lower right", fontsize="x-small", markerscale=2)
+        handles, labels = ka.get_legend_handles_labels()
+        for h, lab in zip(handles, labels):
+            legend.setdefault(lab, h)
         name = getattr(sw, "label", "") or getattr(sw, "direction", "")
         arrow = {"up": "u0 increasing", "down": "u0 decreasing"}.get(getattr(sw, "direction", ""), "")
         ax.set_title(", ".join(x for x in (name if name not in ("up", "down") else "", arrow) if x),
                      fontsize="medium")
     axes[-1].set_xlabel(r"$u_0$ [V]")
+    fig.legend(list(legend.values()), list(legend), loc="outside lower center", ncols=4,
+               fontsize="small", markerscale=2)
     if title:
         fig.suptitle(title)
     return _save(fig, path, force)
@@ -306,3 +317,91 @@ def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = Fa
     if title:
         fig.suptitle(title)
     return _save(fig, path, force)
+
+
+def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols: int = 3,
+                    f_max_hz: float = 10.0, title: str | None = None, force: bool = False) -> Path:
+    """Several steady states in one figure: phase portraits (paper Fig. 4) or spectra (Fig. 5).
+
+    orbits: objects with ``phi_rad``, ``phi_dot_rad_s``, ``sections`` and
+    ``spectrum`` (e.g. :class:`pipeline.steady.SteadyOrbit`); titles: one per orbit.
+    """
+    orbits = list(orbits)
+    if what not in ("portrait", "spectrum"):
+        raise RigError(f"must be 'portrait' or 'spectrum', got {what!r}", field="what")
+    if not orbits:
+        raise RigError("no orbit to draw", field="orbits")
+    nrows = -(-len(orbits) // ncols)
+    fig = _new_figure(4.0 * ncols, 3.2 * nrows)
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
+    for i, (ax, o) in enumerate(zip(axes, orbits)):
+        if what == "portrait":
+            _draw_portrait(ax, o.phi_rad, o.phi_dot_rad_s, o.sections, True)
+            leg = ax.get_legend()
+            if leg is not None:
+                leg.remove()
+        else:
+            _draw_spectrum(ax, o.spectrum, f_max_hz, None)
+            ax.set_ylabel(r"PSD of $\phi$ [rad$^2$/Hz]")
+        if titles is not None:
+            ax.set_title(titles[i], fontsize="small")
+    for ax in axes[len(orbits):]:
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path, force)
+
+
+_STRIP_COLOURS = {"periodic": "#2171b5", "quasi-periodic": "#74c476", "chaotic": "#cb181d",
+                  "regular": "#9ecae1"}
+
+
+def plot_class_strips(path, sweeps, *, reference=None, reference_label: str = "paper",
+                      title: str | None = None, force: bool = False) -> Path:
+    """The class at each voltage as a coloured strip, one per sweep, over reference intervals.
+
+    sweeps: objects with ``u0_V``, ``kinds`` and ``label`` or ``direction``.
+    reference: optional list of (low_V, high_V, class) with class one of
+    periodic, quasi-periodic, chaotic or regular (periodic or quasi-periodic),
+    drawn as bars above the strips.
+    """
+    from matplotlib.patches import Patch
+
+    sweeps = list(sweeps)
+    rows = (1 if reference else 0) + len(sweeps)
+    fig = _new_figure(11.0, 0.9 + 0.75 * rows)
+    ax = fig.add_subplot()
+    y = rows - 1
+    if reference:
+        for lo, hi, kind in reference:
+            # regular and quasi-periodic intervals overlap: quasi-periodic drawn on top, thinner
+            h = 0.35 if kind == "quasi-periodic" else 0.7
+            ax.add_patch(_rect(lo, y + 0.35 - h / 2, hi - lo, h, _STRIP_COLOURS[kind]))
+        y -= 1
+    labels = [reference_label] if reference else []
+    for sw in sweeps:
+        u = np.asarray(sw.u0_V, float)
+        order = np.argsort(u)
+        u = u[order]
+        step = np.median(np.diff(u)) if u.size > 1 else 0.01
+        for x, i in zip(u, order):
+            ax.add_patch(_rect(x - step / 2, y, step, 0.7, _STRIP_COLOURS[sw.kinds[i]]))
+        labels.append(getattr(sw, "label", "") or getattr(sw, "direction", ""))
+        y -= 1
+    ax.set_yticks(np.arange(rows) + 0.35, labels[::-1])
+    ax.set_ylim(-0.3, rows)
+    lo = min(np.min(s.u0_V) for s in sweeps)
+    hi = max(np.max(s.u0_V) for s in sweeps)
+    ax.set_xlim(lo - 0.02, hi + 0.02)
+    ax.set_xlabel(r"$u_0$ [V]")
+    fig.legend(handles=[Patch(color=c, label=n) for n, c in _STRIP_COLOURS.items()],
+               fontsize="x-small", ncols=4, loc="outside lower center")
+    if title:
+        ax.set_title(title, fontsize="medium")
+    return _save(fig, path, force)
+
+
+def _rect(x, y, w, h, colour):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((x, y), w, h, color=colour, lw=0)

@@ -287,3 +287,48 @@ def test_a_focus_spiralling_in_is_a_settling_period_not_a_torus(n):
     s = classify_steady_state(spiral_sections(n, 0.998))
     assert (s.kind, s.period) == ("periodic", n) and "settling" in s.reason
     assert s.confidence <= 0.5
+
+
+def kicked_period5(lam, N=1000, k0=80, seed=3):
+    """A settled period-5 orbit kicked once, at return k0, by 3e-5 rad; the kick dies out
+    as a damped rotation, by lam per period (the simulator at its default tolerance now
+    and then makes such an error in one step: seen at -11.75 and -10.61 V)."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(N)
+    centres = np.array([[0.0, 0.8], [-1.6, 0.0], [0.5, 0.03], [-1.2, -0.4], [-0.1, -0.8]])
+    periods = np.clip(k - k0, 0, None) / 5
+    amp = np.where(k >= k0, 3e-5 * lam ** periods, 0.0)
+    phi = centres[k % 5, 0] + amp * np.cos(0.5 * periods) + 1e-8 * rng.standard_normal(N)
+    v = centres[k % 5, 1] + amp * np.sin(0.5 * periods) + 1e-8 * rng.standard_normal(N)
+    return SimpleNamespace(phi=phi, phi_dot=9.0 * v, theta_dot=-9.0 * np.ones(N))
+
+
+@pytest.mark.parametrize("lam", [0.7, 0.8])
+def test_a_kicked_orbit_keeps_its_period(lam):
+    """One burst of points off the orbit is a kick that died out, not a drift (0.7 was
+    read as quasi-periodic) nor a longer period (0.8 was read as period 10)."""
+    s = classify_steady_state(kicked_period5(lam))
+    assert (s.kind, s.period) == ("periodic", 5), s.reason
+    assert "kick" in s.reason
+
+
+def test_a_settling_multiple_is_reduced_to_the_period():
+    """Grouped by 15 or 10, points that settle onto a period-5 orbit form clusters that
+    coincide in sets: the period is the smallest divisor with groups as tight (judged on
+    the last third); random points have no such divisor but 1."""
+    from pipeline.orbits import _smallest_equivalent_divisor
+
+    rng = np.random.default_rng(0)
+    N = 999
+    k = np.arange(N)
+    centres = np.array([[0.0, 0.8], [-1.6, 0.0], [0.5, 0.03], [-1.2, -0.4], [-0.1, -0.8]])
+    amp = 0.3 * np.exp(-k / 60.0)
+    ang = rng.uniform(0, 2 * np.pi, N)
+    phi = centres[k % 5, 0] + amp * np.cos(ang) + 1e-9 * rng.standard_normal(N)
+    v = centres[k % 5, 1] + amp * np.sin(ang)
+    floor = np.array([1e-6, 1e-6])
+    assert _smallest_equivalent_divisor(phi, v, 15, floor, 0.01) == 5
+    assert _smallest_equivalent_divisor(phi, v, 10, floor, 0.01) == 5
+    assert _smallest_equivalent_divisor(phi, v, 5, floor, 0.01) == 5
+    noise = rng.uniform(-1, 1, (2, N))
+    assert _smallest_equivalent_divisor(noise[0], noise[1], 14, floor, 0.01) == 1
