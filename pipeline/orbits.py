@@ -312,10 +312,10 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
     drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
     for c in cands:
         resolved = np.all(c.sigma <= floor)
-        # All but a few points at the floor: a kick that died out (the simulator
-        # now and then makes a 1e-6..1e-5 rad error in one step), not a drift;
-        # a torus's points spread evenly along their arcs, so its median
-        # residual is as large as its rms one.
+        # Most points at the floor and a few off: a transient or a kick that
+        # died out (the simulator now and then makes a 1e-6..1e-5 rad error in
+        # one step), not a drift; a torus's points spread evenly along their
+        # arcs, so its median residual is as large as its rms one.
         kicked = not resolved and np.all(c.robust <= floor) and c.off < N / 2
         if kicked:
             resolved = True
@@ -345,8 +345,8 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
                    f"(needs > {2 * z_N:.1f})")
         if kicked:
-            why += (f"; {c.off} points lie off the orbit by up to {c.off_max:.1e} rad and come "
-                    "back (a kick that dies out)")
+            why += (f"; {c.off} points lie off the orbit by up to {c.off_max:.1e} rad (a "
+                    "transient or a kick dying out)")
         if not resolved and c.shrink < SETTLED_SHRINK:
             conf *= 0.5
             why += (f"; still settling (steps between returns shrink x{c.shrink:.2f} over "

@@ -309,7 +309,7 @@ def test_a_kicked_orbit_keeps_its_period(lam):
     read as quasi-periodic) nor a longer period (0.8 was read as period 10)."""
     s = classify_steady_state(kicked_period5(lam))
     assert (s.kind, s.period) == ("periodic", 5), s.reason
-    assert "kick" in s.reason
+    assert "kick dying out" in s.reason
 
 
 def test_a_settling_multiple_is_reduced_to_the_period():
