@@ -43,9 +43,9 @@ from model.params import NAMES, SYMBOLS, Params, params_from_mapping
 from pipeline.orbits import SteadyState, classify_steady_state, same_attractor
 from pipeline.steady import REVOLUTIONS, SWEEP_TRANSIENT_S, mean_crank_speed, settle
 
-CLASSES = ("periodic", "quasi-periodic", "chaotic")
-# From the paper's state at rest, -9.5 V needs ~1000 s to settle onto its
-# period-4 orbit (docs/reproduction.md); a neighbouring steady state is much nearer.
+# From the paper's state at rest, -9.5 V needs ~1000 s to come within 1e-6 rad
+# of its period-4 orbit (docs/reproduction.md); a neighbouring steady state is
+# much nearer.
 START_TRANSIENT_S = 1000.0
 # Two runs that disagree at one voltage both continue this much longer before
 # the disagreement counts as two attractors: a torus or a chaotic set reached

@@ -14,13 +14,14 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections, simulate
-from model.params import Params
+from model.params import Params, write_text_atomic
 from pipeline.chaos import phi_on_circle
 from pipeline.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
                              power_spectrum)
@@ -252,10 +253,6 @@ def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int 
 
 def write_orbit_json(orbit: SteadyOrbit, path, *, force: bool = False):
     """Write :meth:`SteadyOrbit.summary` as JSON, atomically; refuses to overwrite without force."""
-    from pathlib import Path
-
-    from model.params import write_text_atomic
-
     path = Path(path)
     if path.exists() and not force:
         raise RigError("exists; pass --force to overwrite", path=path)

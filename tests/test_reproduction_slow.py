@@ -10,7 +10,8 @@ import pytest
 
 from model.params import paper_params
 from pipeline.bifurcation import SweepSettings, sweep, sweep_both
-from pipeline.steady import steady_orbit
+from pipeline.orbits import classify_steady_state, same_attractor
+from pipeline.steady import settle, steady_orbit
 
 pytestmark = pytest.mark.slow
 P = paper_params()
@@ -87,11 +88,20 @@ def test_fig7_quasi_periodic_intervals(sweeps):
 
 def test_full_sweep_in_parallel_matches_the_sequential_one(sweeps):
     """Outside the chaotic intervals (where a chaotic transient can end on either of two
-    attractors) class and period agree at every voltage."""
+    attractors) class and period agree at every voltage, or, where a slowly settling
+    state reads differently (a torus near a 1:3 resonance read as period 3 on one side,
+    quasi-periodic with low confidence on the other), both states run 3000 s more
+    reach the same attractor."""
     up = sweeps[0]
     seq = sweep(P, SweepSettings(-12.0, -8.0, GRID_V, segment_points=None), workers=1)
     assert np.array_equal(seq.u0_V, up.u0_V)
     in_chaos = lambda u: any(a - 0.02 < u < b + 0.02 for a, b in CHAOTIC)  # noqa: E731
-    differ = [(p.u0_V, p.kind, p.period, q.kind, q.period) for p, q in zip(seq.points, up.points)
+    differ = [(p, q) for p, q in zip(seq.points, up.points)
               if not in_chaos(p.u0_V) and (p.kind, p.period) != (q.kind, q.period)]
-    assert differ == []
+    assert len(differ) <= 0.01 * len(up.points)
+    for p, q in differ:
+        a = settle(P, p.u0_V, p.y_final, transient_s=3000.0)
+        b = settle(P, q.u0_V, q.y_final, transient_s=3000.0)
+        ok, why = same_attractor(a.sections, b.sections, classify_steady_state(a.sections),
+                                 classify_steady_state(b.sections))
+        assert ok, (p.u0_V, p.kind, p.period, q.kind, q.period, why)

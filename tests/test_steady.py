@@ -147,3 +147,23 @@ def test_rig_map(tmp_path):
     assert (tmp_path / "map.png").stat().st_size > 10_000
     r = runner.invoke(app, ["map", "--out", str(tmp_path), "--param", "M_B", "--values", "x", "--force"])
     assert r.exit_code == 2 and "--values" in r.output
+
+
+def test_rig_bifurcation_on_a_dask_scheduler(tmp_path):
+    """--scheduler ADDRESS: the same sweep through a Dask cluster (here a local one)."""
+    import distributed      # in the test extra
+
+    base = ["bifurcation", "--u0-min", "-10.6", "--u0-max", "-10.55", "--step", "0.05",
+            "--transient", "50", "--start-transient", "100", "--revolutions", "60",
+            "--segment", "1", "--overlap", "1"]
+    (tmp_path / "local").mkdir()
+    (tmp_path / "dask").mkdir()
+    assert runner.invoke(app, base + ["--out", str(tmp_path / "local")]).exit_code == 0
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        r = runner.invoke(app, base + ["--out", str(tmp_path / "dask"),
+                                       "--scheduler", cluster.scheduler_address])
+    assert r.exit_code == 0, r.output
+    a = pd.read_csv(tmp_path / "local" / "sweep-up.csv")
+    b = pd.read_csv(tmp_path / "dask" / "sweep-up.csv")
+    pd.testing.assert_frame_equal(a, b)
