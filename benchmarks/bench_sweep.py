@@ -102,8 +102,10 @@ def main():
         one = replace(SETTINGS, segment_points=None)
         seq, t_seq, cpu_seq = timed("sequential", lambda: sweep(p, one, workers=1))
         print(f"speed-up of the parallel sweep over the sequential one: {t_seq / t_par:.2f}x")
-        same = sum(a.kind == b.kind and a.period == b.period for a, b in zip(seq.points, par.points))
-        print(f"class and period agree at {same} of {n} voltages")
+        differ = [f"{a.u0_V:g} V ({a.kind} {a.period or ''} / {b.kind} {b.period or ''})"
+                  for a, b in zip(seq.points, par.points) if (a.kind, a.period) != (b.kind, b.period)]
+        print(f"class and period agree at {n - len(differ)} of {n} voltages; sequential / "
+              f"parallel differ at: {', '.join(differ) or 'none'}")
         breakdown(seq, cpu_seq)
 
 
