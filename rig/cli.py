@@ -121,10 +121,6 @@ def simulate_cmd(
 THETA0_HELP = "Initial crank angle in rad (paper: -pi/2)."
 
 
-def _initial_state(theta0, phi0, theta_dot0, phi_dot0):
-    return (theta0, phi0, theta_dot0, phi_dot0)
-
-
 def _refuse_existing(paths, force: bool):
     """Refuse before any long computation if an output exists (and --force is not given)."""
     for path in paths:
@@ -166,8 +162,12 @@ def orbit_cmd(
     from pipeline.steady import steady_orbit, write_orbit_json
 
     _refuse_existing([json_path, plot], force)
-    orbit = steady_orbit(load_params_option(params), u0, _initial_state(theta0, phi0, theta_dot0, phi_dot0),
-                         transient_s=transient, revolutions=revolutions, sample_s=sample if plot else 0.0)
+    if plot and not sample > 0:
+        raise RigError(f"must be positive to draw the portrait and the spectrum, got {sample:g} s",
+                       field="--sample")
+    # sampled with or without --plot, so that the spectrum weighs in the same either way
+    orbit = steady_orbit(load_params_option(params), u0, (theta0, phi0, theta_dot0, phi_dot0),
+                         transient_s=transient, revolutions=revolutions, sample_s=sample)
     _print_orbit(orbit)
     if json_path:
         write_orbit_json(orbit, json_path, force=force)
@@ -179,7 +179,9 @@ def orbit_cmd(
 
 
 def _verdict(orbit):
-    K = "K undefined" if orbit.period == 1 else f"K = {orbit.K:.2f}"
+    import math
+
+    K = f"K = {orbit.K:.2f}" if math.isfinite(orbit.K) else "K undefined"
     return f"{orbit.kind}" + (f" (period {orbit.period})" if orbit.period else "") + f", {K}"
 
 
