@@ -61,6 +61,8 @@ class DiagnoseSettings:
     refit: int = 3                 # leading candidates (by signature) refitted and validated
     fit_iterations: int = 15       # residual evaluations of each full-data least-squares fit
     fold_iterations: int = 10      # of each leave-one-out fit (they start next to their answer)
+    scan_s: float = 5.0            # length of each run in the profile scan of an effect's magnitude, s
+    scan_iterations: int = 3       # baseline fit at each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
     tie_z: float = 2.0             # two candidates whose held-out difference is below this z are a tie
     derivative_window_s: float = 0.04   # Savitzky-Golay window for the measured accelerations, s
@@ -205,7 +207,7 @@ _FAILED = 1e3  # a residual where a simulation failed: the trust region steps ba
 
 
 def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations: int, effect: str | None = None,
-              workers: int | None = None) -> Fit:
+              workers: int | None = None, duration_s: float | None = None) -> Fit:
     """Least-squares fit of F_O = |r|^2 from ``start``: scipy's bounded trust region, forward differences.
 
     The config's parameters (and the effect's, if given) are fitted in the
@@ -221,7 +223,7 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
 
     t0 = time.perf_counter()
     cfg = config.with_effect(effect) if effect is not None else config
-    objective = Objective(runs, cfg, start, None, workers=workers)
+    objective = Objective(runs, cfg, start, duration_s, workers=workers)
     lo, hi = objective.bounds
     h = cfg.sens_step
     n_res = sum(sl.stop - sl.start for _, _, sl in objective.residual_layout())
@@ -266,6 +268,43 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
     se = np.array([v * s if spec.scale == "log" else spec.unit_step * s
                    for v, s, spec in zip(values, se_x, objective.specs)])
     return Fit(effect, objective.params_at(x), f, cfg.names, values, se, jac_count[0], time.perf_counter() - t0)
+
+
+def _headline_grid(prm, n: int = 13) -> list[float]:
+    """Coarse values of an effect's headline over its bounds (geometric for a log-scaled one)."""
+    if prm.scale == "log":
+        return list(np.geomspace(prm.lower * 1.01, prm.upper / 1.01, n))
+    return list(np.linspace(prm.lower * 0.99, prm.upper * 0.99, n))
+
+
+def scan_starts(runs: Sequence[Run], config: FitConfig, base: Params, effect: str, suggested: Sequence[dict],
+                duration_s: float, iterations: int, keep: int = 2, workers: int | None = None) -> list[Params]:
+    """Starts for an effect's fit: a profile of F_O over its headline, the baseline refitted at each value.
+
+    Where a baseline parameter has absorbed part of an effect (T_S takes the
+    mean of a load-dependent slider friction, b1 an imbalance in line with the
+    crank pin), F_O over the effect's magnitude alone has a valley the fit
+    cannot leave: adding the effect double-counts what the baseline already
+    holds. So at each value of a coarse grid of the headline (the effect's
+    other parameters at the signature's suggestion) the baseline's parameters
+    get a short least-squares fit on the first ``duration_s`` of each run, and
+    the best points of this profile are the starts. Plus the suggestions.
+    """
+    eff = effect_by_name(effect)
+    head = eff.param(eff.headline)
+    tried = []
+    for sug in suggested:
+        for v in _headline_grid(head):
+            values = _clip_values(effect, {**sug, head.key: v})
+            try:
+                start = base.with_effect(effect, **values)
+            except RigError:
+                continue
+            f = fit_model(runs, config, start, iterations, workers=workers, duration_s=duration_s)
+            if math.isfinite(f.f):
+                tried.append((f.f, f.params))
+    tried.sort(key=lambda fp: fp[0])
+    return [p for _, p in tried[:keep]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -594,8 +633,10 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     for k, sc in enumerate(leading):
         say(f"candidate {k + 1}/{len(leading)}: {sc.effect}")
         t = time.perf_counter()
-        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, sc.values)),
-                  base_start.with_effect(sc.effect, **_clip_values(sc.effect, start_scores[sc.effect].values))]
+        suggestions = [sc.values, start_scores[sc.effect].values]
+        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, v)) for v in suggestions]
+        starts += scan_starts(runs, config, baseline.params, sc.effect, suggestions, settings.scan_s,
+                              settings.scan_iterations, workers=workers)
         fits = [fit_model(runs, config, st, settings.fit_iterations, effect=sc.effect, workers=workers)
                 for st in starts]
         full = min(fits, key=lambda f: f.f)
