@@ -20,7 +20,7 @@ import numpy as np
 from matplotlib.ticker import MaxNLocator
 
 from pipeline.chaos import wrap_angle
-from pipeline.plots import _new_figure, _save
+from pipeline.plots import new_figure, save_figure
 from pipeline.signals import AngleSeries
 
 SIM_COLOR = "tab:red"     # the paper's Fig. 2: simulation red, experiment green
@@ -35,7 +35,7 @@ def plot_fit(path, pairs: Sequence[tuple[AngleSeries, AngleSeries]], labels: Seq
     each with the residual simulation - recording in a strip below.
     """
     n = len(pairs)
-    fig = _new_figure(11.0, 3.0 * n + 0.4)
+    fig = new_figure(11.0, 3.0 * n + 0.4)
     grid = fig.add_gridspec(2 * n, 2, height_ratios=[3, 1] * n)
     for row, ((exp, sim), label) in enumerate(zip(pairs, labels)):
         theta = exp.theta_rad
@@ -63,7 +63,7 @@ def plot_fit(path, pairs: Sequence[tuple[AngleSeries, AngleSeries]], labels: Seq
                                                      if exp.direction < 0 else ""))
     if title:
         fig.suptitle(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]], *,
@@ -72,7 +72,7 @@ def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.nda
 
     histories: (stage name, k, F_O(p_k), best F_O after round k); k = 0 is step 0.
     """
-    fig = _new_figure(5.0 * len(histories), 3.6)
+    fig = new_figure(5.0 * len(histories), 3.6)
     for i, (name, k, f, best) in enumerate(histories):
         ax = fig.add_subplot(1, len(histories), i + 1)
         f = np.asarray(f, dtype=float)
@@ -84,13 +84,13 @@ def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.nda
         ax.set_ylabel(r"$F_O$")
         ax.set_title(f"({chr(ord('a') + i)}) {name}", fontsize="small")
         ax.legend(fontsize="x-small")
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_spectra(path, spectra: dict, *, f_max_hz: float = 10.0, title: str | None = None,
                  force: bool = False) -> Path:
     """Welch spectra (pipeline.orbits.Spectrum) of several series on one log axis; labels are the keys."""
-    fig = _new_figure(6.4, 3.6)
+    fig = new_figure(6.4, 3.6)
     ax = fig.add_subplot()
     colors = {"recording": EXP_COLOR, "simulation": SIM_COLOR}
     for label, spec in spectra.items():
@@ -102,13 +102,13 @@ def plot_spectra(path, spectra: dict, *, f_max_hz: float = 10.0, title: str | No
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title, fontsize="small")
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_section_points(path, sections: dict, *, center_rad: float = 0.0, title: str | None = None,
                         force: bool = False) -> Path:
     """Poincare points (phi wrapped about center_rad, phi_dot) of several runs, and the histograms of phi."""
-    fig = _new_figure(10.0, 4.0)
+    fig = new_figure(10.0, 4.0)
     ax = fig.add_subplot(1, 2, 1)
     hist = fig.add_subplot(1, 2, 2)
     colors = {"recording": EXP_COLOR, "simulation": SIM_COLOR}
@@ -127,4 +127,4 @@ def plot_section_points(path, sections: dict, *, center_rad: float = 0.0, title:
     hist.legend(fontsize="x-small")
     if title:
         fig.suptitle(title, fontsize="small")
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)

@@ -21,13 +21,13 @@ from pipeline.chaos import ZeroOneResult, wrap_angle
 DPI = 120
 
 
-def _new_figure(width_in=6.4, height_in=4.8):
+def new_figure(width_in=6.4, height_in=4.8):
     fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save(fig: Figure, path, force: bool) -> Path:
+def save_figure(fig: Figure, path, force: bool) -> Path:
     path = Path(path)
     if path.exists() and not force:
         raise RigError("exists; pass force=True to replace it", path=path)
@@ -98,12 +98,12 @@ def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bo
     :class:`pipeline.orbits.Sections`), drawn as red dots.  wrap: draw phi on
     the circle, (-pi, pi] rad, which a turning-over pendulum needs.
     """
-    fig = _new_figure()
+    fig = new_figure()
     ax = fig.add_subplot()
     _draw_portrait(ax, phi_rad, phi_dot_rad_s, sections, wrap)
     if title:
         ax.set_title(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_spectrum(path, spectrum, *, f_max_hz: float | None = None, peaks_hz=None,
@@ -112,12 +112,12 @@ def plot_spectrum(path, spectrum, *, f_max_hz: float | None = None, peaks_hz=Non
 
     spectrum: :class:`pipeline.orbits.Spectrum`; peaks_hz: frequencies to mark.
     """
-    fig = _new_figure(6.4, 3.6)
+    fig = new_figure(6.4, 3.6)
     ax = fig.add_subplot()
     _draw_spectrum(ax, spectrum, f_max_hz, peaks_hz)
     ax.set_title(title or f"Welch, {spectrum.nperseg} samples/segment, "
                           f"resolution {spectrum.rate_hz / spectrum.nperseg:.3g} Hz")
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_orbit(path, phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: float = 10.0,
@@ -127,7 +127,7 @@ def plot_orbit(path, phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: fl
     Left: the phase portrait (phi on the circle, phi_dot) with the Poincare
     points; right: the Welch spectrum of phi up to ``f_max_hz`` Hz.
     """
-    fig = _new_figure(11.0, 4.2)
+    fig = new_figure(11.0, 4.2)
     left, right = fig.subplots(1, 2, width_ratios=[1, 1.2])
     _draw_portrait(left, phi_rad, phi_dot_rad_s, sections, True)
     left.set_title("phase portrait and Poincare points (Fig. 4)", fontsize="medium")
@@ -140,13 +140,13 @@ def plot_orbit(path, phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: fl
         right.set_axis_off()
     if title:
         fig.suptitle(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_pq(path, result: ZeroOneResult, *, title: str | None = None,
             force: bool = False) -> Path:
     """The translation variables (p_c, q_c) of a 0-1 test for its ``c_pq`` (paper Fig. 6)."""
-    fig = _new_figure(4.8, 4.8)
+    fig = new_figure(4.8, 4.8)
     ax = fig.add_subplot()
     ax.plot(result.p, result.q, lw=0.4)
     ax.set_aspect("equal", adjustable="datalim")
@@ -154,13 +154,13 @@ def plot_pq(path, result: ZeroOneResult, *, title: str | None = None,
     ax.set_ylabel(r"$q_c$")
     K = "nan" if not np.isfinite(result.K) else f"{result.K:.2f}"
     ax.set_title(title or f"c = {result.c_pq:.3g} rad, N = {result.n_samples}, K = {K}")
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_kc(path, results: dict[str, ZeroOneResult], *, title: str | None = None,
             force: bool = False) -> Path:
     """K_c against c for one or more series (paper Fig. 8b); labels are the dict keys."""
-    fig = _new_figure(6.4, 3.6)
+    fig = new_figure(6.4, 3.6)
     ax = fig.add_subplot()
     for label, r in results.items():
         K = "nan" if not np.isfinite(r.K) else f"{r.K:.2f}"
@@ -171,11 +171,11 @@ def plot_kc(path, results: dict[str, ZeroOneResult], *, title: str | None = None
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def _k_curves(path, x, curves, xlabel, logx, title, force, flagged=None):
-    fig = _new_figure(6.4, 3.6)
+    fig = new_figure(6.4, 3.6)
     ax = fig.add_subplot()
     for label, k in curves.items():
         line, = ax.plot(x, k, "o-", ms=3, lw=0.8, label=label)
@@ -195,7 +195,7 @@ def _k_curves(path, x, curves, xlabel, logx, title, force, flagged=None):
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_k_vs_length(path, lengths, curves: dict[str, np.ndarray], *,
@@ -230,7 +230,7 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
     sweeps = list(sweeps)
     if not sweeps:
         raise RigError("no sweep to draw", field="sweeps")
-    fig = _new_figure(9.0, 3.4 * len(sweeps))
+    fig = new_figure(9.0, 3.4 * len(sweeps))
     axes = np.atleast_1d(fig.subplots(len(sweeps), 1, sharex=True, squeeze=False)[:, 0])
     legend = {}
     for ax, sw in zip(axes, sweeps):
@@ -265,7 +265,7 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
                fontsize="small", markerscale=2)
     if title:
         fig.suptitle(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 _CLASS_COLOURS = {"period 1": "#c6dbef", "period >= 2": "#2171b5", "quasi-periodic": "#74c476",
@@ -289,7 +289,7 @@ def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = Fa
     for i, (row, per) in enumerate(zip(pmap.kinds, np.asarray(pmap.periods))):
         for j, (k, p) in enumerate(zip(row, per)):
             code[i, j] = names.index(k if k != "periodic" else ("period 1" if p == 1 else "period >= 2"))
-    fig = _new_figure(11.0, 4.2)
+    fig = new_figure(11.0, 4.2)
     left, right = fig.subplots(1, 2)
 
     def edges(x):
@@ -316,7 +316,7 @@ def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = Fa
         ax.set_title(t, fontsize="medium")
     if title:
         fig.suptitle(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols: int = 3,
@@ -332,7 +332,7 @@ def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols:
     if not orbits:
         raise RigError("no orbit to draw", field="orbits")
     nrows = -(-len(orbits) // ncols)
-    fig = _new_figure(4.0 * ncols, 3.2 * nrows)
+    fig = new_figure(4.0 * ncols, 3.2 * nrows)
     axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
     for i, (ax, o) in enumerate(zip(axes, orbits)):
         if what == "portrait":
@@ -349,7 +349,7 @@ def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols:
         ax.set_axis_off()
     if title:
         fig.suptitle(title)
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 _STRIP_COLOURS = {"periodic": "#2171b5", "quasi-periodic": "#74c476", "chaotic": "#cb181d",
@@ -369,7 +369,7 @@ def plot_class_strips(path, sweeps, *, reference=None, reference_label: str = "p
 
     sweeps = list(sweeps)
     rows = (1 if reference else 0) + len(sweeps)
-    fig = _new_figure(11.0, 0.9 + 0.75 * rows)
+    fig = new_figure(11.0, 0.9 + 0.75 * rows)
     ax = fig.add_subplot()
     y = rows - 1
     if reference:
@@ -398,7 +398,7 @@ def plot_class_strips(path, sweeps, *, reference=None, reference_label: str = "p
                fontsize="x-small", ncols=4, loc="outside lower center")
     if title:
         ax.set_title(title, fontsize="medium")
-    return _save(fig, path, force)
+    return save_figure(fig, path, force)
 
 
 def _rect(x, y, w, h, colour):
