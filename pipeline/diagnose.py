@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -59,8 +60,9 @@ class DiagnoseSettings:
 
     candidates: tuple[str, ...] | None = None  # effect names to try (None: the whole catalogue)
     refit: int = 3                 # leading candidates (by signature) refitted and validated
-    fit_iterations: int = 15       # residual evaluations of each full-data least-squares fit
+    fit_iterations: int = 25       # residual evaluations of each full-data least-squares fit
     fold_iterations: int = 10      # of each leave-one-out fit (they start next to their answer)
+    stage_s: float = 15.0          # each start is first fitted on this much of each run, s
     scan_s: float = 5.0            # length of each run in the profile scan of an effect's magnitude, s
     scan_iterations: int = 3       # baseline fit at each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
@@ -270,11 +272,20 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
     return Fit(effect, objective.params_at(x), f, cfg.names, values, se, jac_count[0], time.perf_counter() - t0)
 
 
-def _headline_grid(prm, n: int = 13) -> list[float]:
-    """Coarse values of an effect's headline over its bounds (geometric for a log-scaled one)."""
+def _headline_grid(prm, suggested: float) -> list[float]:
+    """Values of an effect's headline for the start scan: around the signature's suggestion.
+
+    A refitted baseline hides part of an effect, so its signature tends to
+    under-state the magnitude; the grid reaches thirty times above the
+    suggestion (and a third below), within the bounds.
+    """
     if prm.scale == "log":
-        return list(np.geomspace(prm.lower * 1.01, prm.upper / 1.01, n))
-    return list(np.linspace(prm.lower * 0.99, prm.upper * 0.99, n))
+        s = suggested if suggested > prm.lower else prm.default
+        vals = [s * f for f in (0.3, 1.0, 3.0, 10.0, 30.0)]
+    else:
+        s = suggested if suggested != 0 else prm.default
+        vals = [s * f for f in (0.5, 1.0, 2.0, 4.0)]
+    return sorted({min(max(v, prm.lower), prm.upper) for v in vals})
 
 
 def scan_starts(runs: Sequence[Run], config: FitConfig, base: Params, effect: str, suggested: Sequence[dict],
@@ -292,9 +303,13 @@ def scan_starts(runs: Sequence[Run], config: FitConfig, base: Params, effect: st
     """
     eff = effect_by_name(effect)
     head = eff.param(eff.headline)
-    tried = []
+    tried, seen = [], []
     for sug in suggested:
-        for v in _headline_grid(head):
+        s0 = float(sug.get(head.key, head.default))
+        if any(abs(s0 - s1) <= 0.2 * max(abs(s0), abs(s1)) for s1 in seen):
+            continue  # the same suggestion twice: one scan is enough
+        seen.append(s0)
+        for v in _headline_grid(head, s0):
             values = _clip_values(effect, {**sug, head.key: v})
             try:
                 start = base.with_effect(effect, **values)
@@ -527,7 +542,12 @@ class Diagnosis:
     extended: Params                         # the baseline fit with the cause switched on (= baseline if None)
     extended_objective: float
     leftovers: tuple[Leftover, ...]          # of the extended model fitted to all runs
+    baseline_leftovers: tuple[Leftover, ...]  # of the paper's model fitted to all runs
     unexplained: bool
+    runs: tuple[Run, ...]                    # as compared (a run may be cut where it parts from the model)
+    baseline_series: tuple[AngleSeries | None, ...]   # the fitted models' simulations on each run's grid
+    extended_series: tuple[AngleSeries | None, ...]
+    chaos: tuple[dict, ...]                  # per run: the 0-1 test K of recording, paper's model, extended model
     notes: tuple[str, ...]
     seconds: dict = field(default_factory=dict)
 
@@ -592,7 +612,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     base_start = start.without_effects()
 
     say("refitting the paper's model")
-    baseline = fit_model(runs, config, base_start, settings.fit_iterations, workers=workers)
+    first = fit_model(runs, config, base_start, settings.fit_iterations, workers=workers, duration_s=settings.stage_s)
+    baseline = fit_model(runs, config, first.params, settings.fit_iterations, workers=workers)
     runs, notes = _parted(list(runs), baseline, config, settings.parting_rad, workers)
     if any("part after" in n for n in notes):
         baseline = fit_model(runs, config, baseline.params, settings.fit_iterations, workers=workers)
@@ -634,12 +655,15 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         say(f"candidate {k + 1}/{len(leading)}: {sc.effect}")
         t = time.perf_counter()
         suggestions = [sc.values, start_scores[sc.effect].values]
-        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, v)) for v in suggestions]
+        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[0])),
+                  base_start.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[1]))]
         starts += scan_starts(runs, config, baseline.params, sc.effect, suggestions, settings.scan_s,
                               settings.scan_iterations, workers=workers)
-        fits = [fit_model(runs, config, st, settings.fit_iterations, effect=sc.effect, workers=workers)
-                for st in starts]
-        full = min(fits, key=lambda f: f.f)
+        # every start fitted on the first stage_s of the runs, the best one then on the whole runs
+        short = [fit_model(runs, config, st, settings.fit_iterations, effect=sc.effect, workers=workers,
+                           duration_s=settings.stage_s) for st in starts]
+        full = fit_model(runs, config, min(short, key=lambda f: f.f).params, settings.fit_iterations,
+                         effect=sc.effect, workers=workers)
         # The folds start from the full-data fit, as the baseline's folds start from the baseline's: the
         # held-out run has seen both starts alike (docs/diagnose.md).
         folds, ho = [], []
@@ -688,10 +712,147 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
     ext_rm = base_rm if chosen is None else [remeasure(r, config, extended) for r in runs]
     left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
+    base_left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, base_rm))
+    say("0-1 test of the recordings and both models")
+    t = time.perf_counter()
+    chaos = tuple(_chaos(r, config, baseline.params, extended) for r in runs)
+    clock["0-1 tests"] = time.perf_counter() - t
     clock["total"] = time.perf_counter() - t0
     return Diagnosis(
         sources=tuple(names), baseline=baseline, baseline_folds=tuple(base_folds), baseline_held_out=tuple(base_ho),
         baseline_objective=base_obj, residuals=res, noise=noise, signatures=tuple(scores), candidates=tuple(cands),
         cause=cause, ambiguous=ambiguous, z_critical=z_crit, extended=extended,
-        extended_objective=held_out_objective(ext_ho), leftovers=left,
-        unexplained=any(lo.above_noise for lo in left), notes=tuple(notes), seconds=clock)
+        extended_objective=held_out_objective(ext_ho), leftovers=left, baseline_leftovers=base_left,
+        unexplained=any(lo.above_noise for lo in left), runs=tuple(runs),
+        baseline_series=tuple(rm.clean if rm else None for rm in base_rm),
+        extended_series=tuple(rm.clean if rm else None for rm in ext_rm), chaos=chaos, notes=tuple(notes),
+        seconds=clock)
+
+
+def _chaos(run: Run, config: FitConfig, base: Params, ext: Params) -> dict:
+    """The 0-1 test K of the recording and of both models' simulations of it (pipeline.compare's rule)."""
+    from pipeline.compare import compare
+
+    duration = run.end_s - run.t0_s
+    transient = min(20.0, 0.3 * duration)
+    out = {"run": run.source}
+    try:
+        cb = compare(run, base, config, transient_s=transient)
+        out.update(K_recording=cb.recording.K, K_paper_model=cb.simulation.K,
+                   warnings=sorted(set(cb.recording.K_warnings) | set(cb.simulation.K_warnings)))
+        out["K_extended_model"] = (cb.simulation.K if ext is base else
+                                   compare(run, ext, config, transient_s=transient).simulation.K)
+    except RigError as exc:
+        out.update(K_recording=math.nan, K_paper_model=math.nan, K_extended_model=math.nan, warnings=[exc.reason])
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the report
+
+
+def _finite(x):
+    """A float for JSON: NaN and infinities become None."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def report_json(d: Diagnosis, params_file: str | None) -> dict:
+    """The diagnosis as JSON-ready data (keys documented in docs/diagnose.md)."""
+    def cand(c: Candidate) -> dict:
+        head = effect_by_name(c.effect).headline
+        return dict(name=c.effect, objective=_finite(c.objective), gain=_finite(c.gain), z=_finite(c.z),
+                    params={k: float(v) for k, v in c.values.items()}, magnitude=float(c.magnitude),
+                    magnitude_key=head, magnitude_se=_finite(c.magnitude_se),
+                    magnitude_folds=[float(m) for m in c.fold_magnitudes],
+                    signature_share=float(c.signature.explained), fit_objective=float(c.fit.f))
+
+    def left(lo: Leftover) -> dict:
+        return dict(run=lo.run, phi_systematic_rad=_finite(lo.phi_systematic_rad), phi_noise_rad=_finite(lo.phi_noise_rad),
+                    omega_systematic_rad_s=_finite(lo.omega_systematic_rad_s),
+                    omega_noise_rad_s=_finite(lo.omega_noise_rad_s), above_noise=lo.above_noise)
+
+    chosen = next((c for c in d.candidates if c.effect == d.cause), None)
+    return dict(
+        cause=d.cause,
+        magnitude=None if chosen is None else float(chosen.magnitude),
+        magnitude_se=None if chosen is None else _finite(chosen.magnitude_se),
+        ambiguous=list(d.ambiguous),
+        candidates=[cand(c) for c in d.candidates],
+        signatures=[dict(name=s.effect, share=float(s.explained), suggested=s.values, column=s.column)
+                    for s in d.signatures],
+        baseline_objective=_finite(d.baseline_objective),
+        extended_objective=_finite(d.extended_objective),
+        gain_percent=_finite(d.gain_percent),
+        z_critical=float(d.z_critical),
+        params_file=params_file,
+        unexplained=bool(d.unexplained),
+        leftovers=[left(lo) for lo in d.leftovers],
+        baseline_leftovers=[left(lo) for lo in d.baseline_leftovers],
+        chaos=[{k: (_finite(v) if isinstance(v, float) else v) for k, v in c.items()} for c in d.chaos],
+        baseline_fit_objective=float(d.baseline.f),
+        baseline_params={n: float(v) for n, v in zip(d.baseline.names, d.baseline.values)},
+        sources=list(d.sources),
+        notes=list(d.notes),
+        seconds={k: round(float(v), 2) for k, v in d.seconds.items()},
+    )
+
+
+def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False) -> dict:
+    """Write the figures, the extended parameter set and the JSON report into ``directory``.
+
+    Returns the JSON data. Nothing is overwritten without ``force``; every
+    file is written to a temporary name and renamed.
+    """
+    import json
+
+    from model.params import save_params, write_text_atomic
+    from pipeline import diagnosis_plots as dp
+
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    params_path = out / "extended.toml"
+    json_path = Path(json_path) if json_path is not None else out / "report.json"
+    targets = [params_path, json_path] + [out / f"{n}.png" for n in
+                                          ("residuals", "signatures", "harmonics", "candidates", "models",
+                                           "leftovers")]
+    if not force:
+        for p in targets:
+            if p.exists():
+                raise RigError("exists; pass --force to overwrite", path=p)
+    header = (f"Model diagnosis by pendulum-rig of {', '.join(Path(s).name for s in d.sources)}\n"
+              + (f"cause: {d.cause} (held-out F_O {d.baseline_objective:.4g} -> {d.extended_objective:.4g}, "
+                 f"{d.gain_percent:.1f} % lower)" if d.cause else
+                 "no unmodelled effect named: this is the paper's model refitted to the runs"))
+    save_params(d.extended, params_path, header=header, force=True)
+    dp.plot_residuals(out / "residuals.png", d, force=True)
+    dp.plot_signatures(out / "signatures.png", d, force=True)
+    dp.plot_harmonics(out / "harmonics.png", d, force=True)
+    dp.plot_candidates(out / "candidates.png", d, force=True)
+    dp.plot_models(out / "models.png", d, d.runs, d.baseline_series, d.extended_series, force=True)
+    dp.plot_leftovers(out / "leftovers.png", d, d.baseline_leftovers, force=True)
+    data = report_json(d, str(params_path))
+    write_text_atomic(json_path, json.dumps(data, indent=2, default=str) + "\n")
+    return data
+
+
+def summary_lines(d: Diagnosis) -> list[str]:
+    """A short human-readable account of the diagnosis."""
+    lines = [f"paper's model refitted: F_O = {d.baseline.f:.4g} on all runs, {d.baseline_objective:.4g} held out"]
+    for c in d.candidates:
+        mark = "*" if c.effect == d.cause else ("=" if c.effect in d.ambiguous else " ")
+        head = effect_by_name(c.effect).headline
+        unit = effect_by_name(c.effect).param(head).unit
+        lines.append(f" {mark} {c.effect:22s} held-out gain {100 * c.gain:+7.2f} %  z = {c.z:7.1f}  "
+                     f"{head} = {c.magnitude:.4g} +- {c.magnitude_se:.2g} {unit}")
+    if d.cause:
+        lines.append(f"cause: {d.cause} (z > {d.z_critical:.2f} needed); held-out F_O {d.baseline_objective:.4g} -> "
+                     f"{d.extended_objective:.4g} ({d.gain_percent:.1f} % lower)")
+    elif d.ambiguous:
+        lines.append(f"no single cause: {' and '.join(d.ambiguous)} explain the data equally well")
+    else:
+        lines.append(f"no unmodelled effect found (none improves the held-out runs at z > {d.z_critical:.2f})")
+    lines.append("what is left: " + ("a residual above the noise remains -- an effect outside the catalogue?"
+                                     if d.unexplained else "the residual is at the noise level"))
+    lines.extend(f"note: {n}" for n in d.notes)
+    return lines

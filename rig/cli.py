@@ -348,6 +348,43 @@ def identify_cmd(
     typer.echo(f"wrote {out} ({_duration(result.seconds)})")
 
 
+@app.command("diagnose")
+@user_errors
+def diagnose_cmd(
+    runs: list[Path] = typer.Argument(..., help="Recordings (HDF5) to diagnose: two or more, e.g. the paper's three runs."),
+    params: Path = typer.Option(None, "--params", help="Where the model starts (TOML, e.g. the output of rig identify); "
+                                "default: the paper's values. The diagnosis refits it first."),
+    out: Path = typer.Option(Path("diagnosis"), "--out", help="Directory for the figures, extended.toml and report.json."),
+    json_path: Path = typer.Option(None, "--json", help="Write the JSON report here (default: OUT/report.json)."),
+    fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
+    candidates: str = typer.Option(None, "--candidates", help="Comma-separated effects to consider (default: the whole "
+                                   "catalogue, model/effects.py)."),
+    refit: int = typer.Option(3, "--refit", help="Leading candidates (by residual signature) refitted and validated."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
+):
+    """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
+    from pipeline.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
+    from pipeline.identify import load_runs
+
+    config = _fit_config_option(fit, None)
+    start = load_params_option(params)
+    recordings = load_runs(runs, config)
+    names = tuple(c.strip() for c in candidates.split(",")) if candidates else None
+    settings = DiagnoseSettings(candidates=names, refit=refit)
+    if not force:
+        for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
+            if p.exists():
+                raise RigError("exists; pass --force to overwrite", path=p)
+    t0 = time.perf_counter()
+    result = diagnose(recordings, start, config, settings,
+                      progress=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
+    for line in summary_lines(result):
+        typer.echo(line)
+    data = write_report(result, out, json_path=json_path, force=force)
+    typer.echo(f"wrote {out}/ (figures, extended.toml, report) and {json_path or out / 'report.json'}; "
+               f"extended parameter set: {data['params_file']} ({_duration(time.perf_counter() - t0)})")
+
+
 @app.command("compare")
 @user_errors
 def compare_cmd(
