@@ -242,6 +242,9 @@ class _Candidate:
     separation: float         # min distance between cluster centres, in noise units
     drift: float              # serial correlation of the residuals
     shrink: float             # return step in the last third / in the first third
+    robust: np.ndarray        # per-coordinate 1.4826 x median |residual| (std if Gaussian)
+    off: int                  # points whose residual exceeds the floor in some coordinate
+    off_max: float            # the largest residual, rad
 
 
 def _cluster_stats(phi, v, n, floor):
@@ -268,7 +271,9 @@ def _cluster_stats(phi, v, n, floor):
     # return to the next; a torus near resonance moves it steadily along an arc.
     steps = np.array_split(np.hypot(*(rn[n:] - rn[:-n]).T), 3)
     shrink = float(np.median(steps[2]) / max(np.median(steps[0]), 1e-300))
-    return _Candidate(n, sigma, sep, drift, shrink)
+    robust = 1.4826 * np.median(np.abs(res), axis=0)
+    off = int(np.any(np.abs(res) > floor, axis=1).sum())
+    return _Candidate(n, sigma, sep, drift, shrink, robust, off, float(np.abs(res).max()))
 
 
 def _unpredictability(phi, v, scale):
@@ -307,6 +312,13 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
     drift_lim = stats.norm.isf(alpha) / np.sqrt(N)
     for c in cands:
         resolved = np.all(c.sigma <= floor)
+        # Most points at the floor and a few off: a transient or a kick that
+        # died out (the simulator now and then makes a 1e-6..1e-5 rad error in
+        # one step), not a drift; a torus's points spread evenly along their
+        # arcs, so its median residual is as large as its rms one.
+        kicked = not resolved and np.all(c.robust <= floor) and c.off < N / 2
+        if kicked:
+            resolved = True
         if not resolved:
             # the scatter for this n must be the noise floor seen at the best n
             F = stats.f.isf(alpha, N - c.n, N - 1)
@@ -314,7 +326,9 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             if not np.all(at_floor):
                 continue
         if c.n == 1:
-            if resolved:
+            if kicked:
+                why, conf = (f"{N - c.off} of {N} section points agree to {floor.max():.1e} rad", 1.0)
+            elif resolved:
                 why, conf = f"all {N} section points agree to {c.sigma.max():.1e} rad", 1.0
             else:
                 u = _unpredictability(phi, v, np.maximum(c.sigma, floor))
@@ -330,6 +344,9 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             conf = float(np.clip(1 - N * stats.norm.sf(c.separation / 2), 0.0, 1.0))
             why = (f"{c.n} clusters separated by >= {c.separation:.3g} noise std "
                    f"(needs > {2 * z_N:.1f})")
+        if kicked:
+            why += (f"; {c.off} points lie off the orbit by up to {c.off_max:.1e} rad (a "
+                    "transient or a kick dying out)")
         if not resolved and c.shrink < SETTLED_SHRINK:
             conf *= 0.5
             why += (f"; still settling (steps between returns shrink x{c.shrink:.2f} over "
@@ -346,7 +363,8 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
 
 
 def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectrum | None = None,
-                          n_max: int = 16, resolution_rad: float = 0.0, atol_rad: float = 1e-6,
+                          n_max: int = 16, resolution_rad: float = 0.0,
+                          resolution_rad_s: float = 0.0, atol_rad: float = 1e-6,
                           alpha: float = 0.01, seed: int = 0) -> SteadyState:
     """Classify a steady state from its Poincare points.
 
@@ -357,6 +375,9 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         wrapped section phi.
     spectrum: a Welch spectrum of phi, used as supporting evidence.
     n_max: largest period looked for (in crank revolutions).
+    resolution_rad_s: the same for phi_dot (rad/s), e.g. what a derivative
+        filter makes of one encoder step; without it, the serially correlated
+        error of a derivative of quantised data reads as drift.
     resolution_rad: resolution of phi (e.g. an encoder step); scatter below it
         is not resolved.  atol_rad: the same for computed data (integrator
         error).  alpha: false-alarm probability of each statistical test.
@@ -379,7 +400,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         raise RigError("the crank does not turn (mean |theta_dot| = 0)", field="sections.theta_dot")
     phi = phi_on_circle(phi)
     v = phi_dot / omega                    # rad of phi per rad of crank
-    floor = np.array([max(resolution_rad, atol_rad), atol_rad])
+    floor = np.array([max(resolution_rad, atol_rad), max(resolution_rad_s / omega, atol_rad)])
     n_top = min(n_max, N // 3)             # at least 3 points per cluster
     notes: list[str] = []
     if n_top < n_max:
@@ -399,7 +420,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
 
     spec = None
     if spectrum is not None:
-        f_crank = omega / TWO_PI
+        f_crank = _revolution_frequency(sections, omega)
         spec = summarize_spectrum(spectrum, f_crank, n_max=n_max, alpha=alpha)
         notes.append(_spectrum_note(spec))
 
@@ -431,10 +452,16 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     # unless the points still converge onto a periodic orbit (a slow focus
     # spirals like a torus, but its return steps shrink; a torus's do not)
     noise = float(np.hypot(*np.maximum(sig_min, floor)))
-    settling = next((c for c in cands if c.shrink < SETTLED_SHRINK), None)
+    settling, n = None, None
+    for c in cands:
+        if c.shrink < SETTLED_SHRINK:
+            n = _smallest_equivalent_divisor(phi, v, c.n, floor, alpha)
+            if c.n == 1 or n > 1:     # grouping by c.n must explain some of the scatter
+                settling = c
+                break
     if settling is not None:
-        return SteadyState("periodic", settling.n, 0.3, _join(
-            f"period {settling.n}, still settling: the points converge (steps between returns "
+        return SteadyState("periodic", n, 0.3, _join(
+            f"period {n}, still settling: the points converge (steps between returns "
             f"shrink x{settling.shrink:.2f} over the record) but have not arrived; "
             f"use a longer transient; {Ktxt}", notes), float(K), noise, warnings)
     if not np.isfinite(K):
@@ -459,6 +486,41 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
         conf = min(conf, 0.5)
     return SteadyState(kind, None, round(conf, 3), _join(reason, notes), float(K), noise,
                        warnings)
+
+
+def _smallest_equivalent_divisor(phi, v, n, floor, alpha):
+    """The smallest divisor d of n whose groups are as tight as those of n (F-test at alpha).
+
+    Grouped by index mod a multiple of the period, the points fall into
+    clusters that coincide in sets; grouped by the period itself they are as
+    tight. So a settling period-5 orbit seen as "period 15" is period 5.
+    Judged on the last third of the record, where a settling orbit is nearest
+    its end state.
+    """
+    m = phi.size // 3
+    phi, v = phi[-m:], v[-m:]
+    c_n = _cluster_stats(phi, v, n, floor)
+    for d in range(1, n):
+        if n % d:
+            continue
+        F = stats.f.isf(alpha, m - d, m - n)
+        if np.all(_cluster_stats(phi, v, d, floor).sigma ** 2 <= F * np.maximum(c_n.sigma, floor) ** 2):
+            return d
+    return n
+
+
+def _revolution_frequency(sections, omega_rad_s):
+    """Crank revolutions per second, Hz, from the section times.
+
+    The crank speed at the section (theta = 2 pi k) is not its mean: over a
+    revolution the slider-crank slows and speeds it by ~20 %, so the spectrum's
+    harmonics are those of the revolution rate, (N - 1) / (t_N - t_1). Without
+    section times, the speed at the section is the best guess.
+    """
+    t = np.asarray(getattr(sections, "t", ()), dtype=float)
+    if t.size >= 2 and t[-1] > t[0]:
+        return float((t.size - 1) / (t[-1] - t[0]))
+    return float(omega_rad_s / TWO_PI)
 
 
 def _longer_period(phi, v, floor, n_lo, n_hi, z_N, alpha):
@@ -488,3 +550,79 @@ def _spectrum_note(spec: SpectrumSummary) -> str:
 
 def _join(reason: str, notes: list[str]) -> str:
     return "; ".join([reason] + [n for n in notes if n])
+
+
+# ------------------------------------------------------- same attractor?
+
+# Centres of two runs of one periodic orbit differ by their settling residual
+# (noise_rad) and the integrator's error (~1e-8 rad on a settled orbit); two
+# distinct orbits of this rig lie 0.05 rad or more apart (docs/reproduction.md).
+# 1e-3 rad sits between the two with room on both sides.
+SAME_ORBIT_ATOL_RAD = 1e-3
+# Two samples of one attractor interleave: the nearest point of the other
+# sample is about as near as the nearest point of one's own sample. Three
+# times the own spacing allows for the scatter of the median of ~1000 distances
+# and for two samples of unequal density; a different attractor is many
+# spacings away.
+SAME_CLOUD_FACTOR = 3.0
+# But 1000 points of a torus near a p/q resonance bunch into q arcs, and two
+# samples of one torus can then lie a few spacings apart on the same curve
+# (0.006 rad at -10.09 V, unchanged after 10,000 s more). Below 0.01 rad two
+# sets are the same for the bifurcation diagram, whose phi axis spans 2 pi
+# (0.01 rad is about one pixel of Fig. 7).
+SAME_CLOUD_ATOL_RAD = 0.01
+
+
+def _plane(sections, centre_rad, omega):
+    phi = wrap_angle(np.asarray(sections.phi, dtype=float), centre_rad)
+    v = np.asarray(sections.phi_dot, dtype=float) / omega
+    # the circle as a chord, so that points either side of the cut are near
+    return np.column_stack((np.cos(phi), np.sin(phi), v))
+
+
+def same_attractor(a, b, state_a: SteadyState, state_b: SteadyState) -> tuple[bool, str]:
+    """Whether two sets of section points lie on the same attractor, and why.
+
+    a, b: section points (arrays ``phi``, ``phi_dot``, ``theta_dot``) with
+    their verdicts. Periodic orbits agree when they have the same period and
+    every centre of one is within ``SAME_ORBIT_ATOL_RAD`` plus five times the
+    two noise levels of a centre of the other (as sets: the phase along the
+    orbit does not matter). Other attractors agree when the two point clouds
+    interleave: the median distance from a point of one to the nearest point
+    of the other is at most ``SAME_CLOUD_FACTOR`` times the median spacing
+    within either, or below ``SAME_CLOUD_ATOL_RAD``. Distances are in (phi on
+    the circle, phi_dot / mean |theta_dot|), rad.
+    """
+    if state_a.kind != state_b.kind:
+        return False, f"{_verdict(state_a)} against {_verdict(state_b)}"
+    if state_a.kind == "periodic" and state_a.period != state_b.period:
+        return False, f"{_verdict(state_a)} against {_verdict(state_b)}"
+    both_phi = np.concatenate((np.asarray(a.phi, float), np.asarray(b.phi, float)))
+    centre = float(np.angle(np.exp(1j * both_phi).mean()))
+    omega = np.abs(np.concatenate((np.asarray(a.theta_dot, float),
+                                   np.asarray(b.theta_dot, float)))).mean()
+    pa, pb = _plane(a, centre, omega), _plane(b, centre, omega)
+    if state_a.kind == "periodic":
+        n = state_a.period
+        ca = np.array([pa[i::n].mean(axis=0) for i in range(n)])
+        cb = np.array([pb[i::n].mean(axis=0) for i in range(n)])
+        d = max(cKDTree(cb).query(ca)[0].max(), cKDTree(ca).query(cb)[0].max())
+        tol = SAME_ORBIT_ATOL_RAD + 5 * (state_a.noise_rad + state_b.noise_rad)
+        ok = bool(d <= tol)
+        return ok, (f"period {n}, centres {'within' if ok else 'apart by'} {d:.2g} rad "
+                    f"(tolerance {tol:.2g} rad)")
+    d_ab = np.median(cKDTree(pb).query(pa)[0])
+    d_ba = np.median(cKDTree(pa).query(pb)[0])
+    own = max(np.median(cKDTree(pa).query(pa, k=2)[0][:, 1]),
+              np.median(cKDTree(pb).query(pb, k=2)[0][:, 1]))
+    tol = max(SAME_CLOUD_FACTOR * own, SAME_CLOUD_ATOL_RAD)
+    ok = bool(max(d_ab, d_ba) <= tol)
+    return ok, (f"{state_a.kind}, median distance to the other set {max(d_ab, d_ba):.2g} rad "
+                f"({'within' if ok else 'beyond'} {tol:.2g} rad: {SAME_CLOUD_FACTOR:g} x the "
+                f"spacing {own:.2g} rad, at least {SAME_CLOUD_ATOL_RAD:g} rad)")
+
+
+def _verdict(state: SteadyState) -> str:
+    if state.kind == "periodic":
+        return f"period {state.period}"
+    return state.kind

@@ -127,7 +127,10 @@ def test_effect_parameters_in_toml_both_spellings(tmp_path):
     b = load_fit_config(write(tmp_path, quoted, "b.toml"))
     fa = {f.name: f for f in a.fitted}["effects.air-drag.c_a"]
     fb = {f.name: f for f in b.fitted}["effects.air-drag.c_a"]
-    assert fa == fb == FittedParam("effects.air-drag.c_a", 1e-7, 1e-3, "log")  # lower from the catalogue
+    from model.effects import effect_by_name
+
+    lower = effect_by_name("air-drag").param("c_a").lower
+    assert fa == fb == FittedParam("effects.air-drag.c_a", lower, 1e-3, "log")  # lower from the catalogue
 
 
 def test_the_shipped_file_parses_as_plain_toml_with_units_in_comments():
