@@ -272,8 +272,9 @@ def _grow(ev, n_ev):
 
 @njit(cache=True, nogil=True, error_model='numpy')
 def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap,
-           max_steps):
-    """Integrate from t0 to t1; returns outputs on the grid t0 + i dt_out, events and counters."""
+           max_steps, n_comp):
+    """Integrate from t0 to t1; returns the first n_comp state components on the grid t0 + i dt_out,
+    events and counters."""
     n = y0.shape[0]
     ns = _NS45 if method == RK45 else _NS
     exponent = -1.0 / (_ERROR_ORDER[method] + 1)
@@ -282,7 +283,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
     ytmp = np.empty(n)
     K = np.empty((_NSX, n))
     Fd = np.zeros((7, n))
-    out = np.empty((n, n_out))  # component-major: out[0] is theta, contiguous
+    out = np.empty((n_comp, n_out))  # component-major: out[0] is theta, contiguous
     ev = np.empty((ev_cap, 2 + n))
     n_ev = 0
     nfev = 0
@@ -292,7 +293,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
     step_h = 0.0
     io = 0
     if n_out > 0:
-        for i in range(n):
+        for i in range(n_comp):
             out[i, 0] = y[i]
         io = 1
     t = t0
@@ -393,7 +394,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
                 io_end += 1
             if io_end > io:
                 inv_h = 1.0 / step_h
-                for i in range(n):
+                for i in range(n_comp):
                     f0 = Fd[0, i]
                     f1 = Fd[1, i]
                     f2 = Fd[2, i]
@@ -412,7 +413,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
                 K[0, i] = K[ns, i]  # first same as last
     # Grid points that rounding put a hair past t1 take the final state.
     while status == STATUS_OK and io < n_out:
-        for i in range(n):
+        for i in range(n_comp):
             out[i, io] = y[i]
         io += 1
     return out[:, :io], ev[:n_ev], y, t, nfev, nsteps, nrej, status, h_abs
@@ -504,7 +505,8 @@ def initial_state(params: Params, y0=None, u_before_V: float = 0.0) -> np.ndarra
 
 def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float = PAPER_RATE_HZ,
              rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, sections: bool = True,
-             max_steps: int = 50_000_000, progress=None, method: str = DEFAULT_METHOD) -> SimResult:
+             max_steps: int = 50_000_000, progress=None, method: str = DEFAULT_METHOD,
+             velocities: bool = True) -> SimResult:
     """Simulate the rig: Eq. 7 with the switched-on effects, driven by u(t).
 
     params  -- the parameter set (``model.params.paper_params()`` for the paper's)
@@ -519,6 +521,9 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     progress -- optional callable taking the fraction done (0-1); the run is then made in
                 50 pieces that continue each other (same grid, step size carried over)
     method  -- "RK45" (Dormand-Prince 5(4), the default) or "DOP853" (8(5,3))
+    velocities -- sample theta_dot, phi_dot and the extra states too; False samples the
+                angles only (what an encoder records; the fit's objective needs no more), and
+                leaves those fields empty: interpolating the output is a third of a run's cost
     """
     if method not in METHODS:
         raise RigError(f"must be one of {', '.join(METHODS)}, got {method!r}", field="method")
@@ -554,7 +559,7 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     for k, (a, b, m) in enumerate(bounds):
         out, ev, y_fin, t_fin, nf, ns, nr, status, h = _solve(
             code, p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
-            bool(sections), 64, int(max_steps) - nsteps)
+            bool(sections), 64, int(max_steps) - nsteps, n if velocities else 2)
         outs.append(out if k == 0 else out[:, 1:])
         evs.append(ev)
         nfev, nsteps, nrej = nfev + nf, nsteps + ns, nrej + nr
@@ -569,9 +574,12 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     dth = p[DELTA_THETA]
     sec = Sections(t=ev[:, 0].copy(), k=ev[:, 1].astype(np.int64), theta=ev[:, 2].copy(),
                    phi=ev[:, 3] + dphi, theta_dot=ev[:, 4].copy(), phi_dot=ev[:, 5].copy())
+    empty = np.empty(0)
     return SimResult(
-        t=t, theta=out[0] + dth if dth else out[0], phi=out[1] + dphi if dphi else out[1], theta_dot=out[2],
-        phi_dot=out[3], voltage=_voltages(t, kt, ku, profile.before_V), extra=out[4:], sections=sec, y_final=y_fin, t_final=float(t_fin), nfev=int(nfev),
+        t=t, theta=out[0] + dth if dth else out[0], phi=out[1] + dphi if dphi else out[1],
+        theta_dot=out[2] if velocities else empty, phi_dot=out[3] if velocities else empty,
+        voltage=_voltages(t, kt, ku, profile.before_V), extra=out[4:] if velocities else np.empty((n - 4, 0)),
+        sections=sec, y_final=y_fin, t_final=float(t_fin), nfev=int(nfev),
         nsteps=int(nsteps), nreject=int(nrej), status=int(status), message=_MESSAGES[int(status)],
         params=params, profile=profile, y0=y, rtol=rtol, atol=atol, rate_hz=rate_hz)
 

@@ -89,11 +89,15 @@ class Run:
     def job(self, params: Params, t_span, *, rtol: float, atol: float, y0=None,
             max_steps_per_s: float = 5000.0, sections: bool = False) -> dict:
         """Keyword arguments of ``model.integrate.simulate`` for this run: its profile, initial state
-        (or ``y0``, a full state to continue from) and output grid t0 + i / rate."""
+        (or ``y0``, a full state to continue from) and output grid t0 + i / rate.
+
+        Only the angles are sampled, as the encoders record them: everything
+        the comparison with the recording needs is computed from theta and phi.
+        """
         steps = int(max_steps_per_s * (t_span[1] - t_span[0])) + 100
         return dict(params=params, u=self.profile, y0=self.y0(params) if y0 is None else y0,
                     t_span=(float(t_span[0]), float(t_span[1])), rate_hz=self.rate_hz, rtol=rtol, atol=atol,
-                    sections=sections, max_steps=steps)
+                    sections=sections, max_steps=steps, velocities=False)
 
     def series_for(self, duration_s: float | None) -> AngleSeries:
         """The recorded series of a stage: the angles reached in the first duration_s seconds (None: all)."""

@@ -193,3 +193,12 @@ def test_a_run_in_pieces_with_progress_joins_seamlessly():
     assert np.max(np.abs(pieces.theta - whole.theta)) < 1e-6
     assert np.max(np.abs(pieces.phi - whole.phi)) < 1e-6
     np.testing.assert_array_equal(pieces.sections.k, whole.sections.k)
+
+
+def test_angles_only_output_is_the_same_run():
+    full = simulate(P, u=-8.0, t_span=(0.0, 5.0))
+    angles = simulate(P, u=-8.0, t_span=(0.0, 5.0), velocities=False)
+    np.testing.assert_array_equal(angles.theta, full.theta)
+    np.testing.assert_array_equal(angles.phi, full.phi)
+    np.testing.assert_array_equal(angles.y_final, full.y_final)
+    assert angles.theta_dot.size == 0 and angles.phi_dot.size == 0
