@@ -387,6 +387,32 @@ def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
     return float(sum(zs) / math.sqrt(len(zs))), gain
 
 
+def noise_objective(remeasured: Sequence, config: FitConfig) -> tuple[float, float]:
+    """F_O of the measurement noise alone over the runs, and its standard deviation.
+
+    The noise is a model's simulation re-measured minus clean (:func:`remeasure`);
+    the standard deviation of its F_O comes from its scatter between crank
+    revolutions (autocorrelation taken into account). A fit that lowers F_O by
+    less than a few of these has found nothing the noise could not give.
+    """
+    total, var, length = 0.0, 0.0, 0.0
+    for rm in remeasured:
+        if rm is None:
+            continue
+        a, b = rm.measured, rm.clean
+        d = config.w_phi * (a.phi_rad - b.phi_rad) ** 2 + config.w_omega * (a.omega_f_rad_s - b.omega_f_rad_s) ** 2
+        w = np.full(len(a), a.step_rad)
+        w[0] = w[-1] = 0.5 * a.step_rad
+        blocks = _blocks(w * d, a.step_rad)
+        total += float(np.sum(w * d))
+        length += a.length_rad
+        if len(blocks) >= 4:
+            var += float(np.var(blocks, ddof=1)) * len(blocks) * integrated_autocorrelation(blocks)
+    if length == 0:
+        return math.nan, math.nan
+    return total / length, math.sqrt(var) / length
+
+
 def held_out_objective(preds: Sequence[HeldOut]) -> float:
     """F_O over held-out predictions: sum of their integrals over sum of their lengths."""
     return float(sum(h.integral for h in preds) / sum(h.length for h in preds))
@@ -514,6 +540,8 @@ class Candidate:
     objective: float               # held-out F_O
     gain: float                    # relative held-out gain over the baseline
     z: float                       # its significance (revolution-by-revolution paired test)
+    fit_gain: float                # F_O of the baseline (given the same chance) minus the candidate's, all runs
+    fit_z: float                   # fit_gain over the standard deviation of the noise's own F_O
     magnitude: float               # the headline value of the full-data fit, SI
     magnitude_se: float            # its standard error (sensitivity at the fit), SI
     fold_magnitudes: tuple[float, ...]
@@ -536,6 +564,8 @@ class Diagnosis:
     noise: tuple[NoiseLevel, ...]
     signatures: tuple[SignatureScore, ...]   # every candidate's signature score, best first
     candidates: tuple[Candidate, ...]        # the leading ones, refitted, in order of held-out gain
+    noise_objective: float                   # F_O of the measurement noise alone (the floor of any fit)
+    noise_objective_sd: float                # its standard deviation
     cause: str | None
     ambiguous: tuple[str, ...]               # candidates that tie with the best (then cause is None)
     z_critical: float
@@ -625,6 +655,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                   for r, rm in zip(runs, base_rm))
     res = tuple(run_residuals(r.source or f"run {i + 1}", r.series, rm.clean, nl, skip_rad=TWO_PI)
                 for i, (r, rm, nl) in enumerate(zip(runs, base_rm, noise)) if rm is not None)
+    noise_f, noise_sd = noise_objective(base_rm, config)
     clock["residuals"] = time.perf_counter() - t
 
     say("ranking the candidates by their residual signature")
@@ -673,18 +704,24 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
             folds.append(f)
             ho.append(predict(runs[i], i, config, f.params, workers))
         z, gain = paired_z(base_ho, ho)
+        # the baseline gets the same chance: refitted from the candidate's own baseline part, since
+        # F_O has shallow local minima that a fit with one more parameter can step out of
+        fair = fit_model(runs, config, full.params.without_effects(), settings.fold_iterations, workers=workers)
+        fit_gain = min(baseline.f, fair.f) - full.f
         head = effect_by_name(sc.effect).headline
         k_head = full.names.index(f"{EFFECT_PREFIX}{sc.effect}.{head}")
         cands.append(Candidate(
             effect=sc.effect, signature=sc, fit=full, folds=tuple(folds), held_out=tuple(ho),
-            objective=held_out_objective(ho), gain=gain, z=z,
+            objective=held_out_objective(ho), gain=gain, z=z, fit_gain=fit_gain,
+            fit_z=fit_gain / noise_sd if noise_sd > 0 else math.inf,
             magnitude=float(full.params.effects[sc.effect][head]), magnitude_se=float(full.se[k_head]),
             fold_magnitudes=tuple(float(f.params.effects[sc.effect][head]) for f in folds)))
         clock[f"candidate {sc.effect}"] = time.perf_counter() - t
     cands.sort(key=lambda c: -c.gain)
 
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
-    significant = [c for c in cands if c.z > z_crit and c.gain > 0]
+    # significant against the noise (all runs) and confirmed on runs left out of the fit
+    significant = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and c.gain > 0]
     cause, ambiguous = None, ()
     if significant:
         best = significant[0]
@@ -721,6 +758,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     return Diagnosis(
         sources=tuple(names), baseline=baseline, baseline_folds=tuple(base_folds), baseline_held_out=tuple(base_ho),
         baseline_objective=base_obj, residuals=res, noise=noise, signatures=tuple(scores), candidates=tuple(cands),
+        noise_objective=noise_f, noise_objective_sd=noise_sd,
         cause=cause, ambiguous=ambiguous, z_critical=z_crit, extended=extended,
         extended_objective=held_out_objective(ext_ho), leftovers=left, baseline_leftovers=base_left,
         unexplained=any(lo.above_noise for lo in left), runs=tuple(runs),
@@ -762,6 +800,7 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
     def cand(c: Candidate) -> dict:
         head = effect_by_name(c.effect).headline
         return dict(name=c.effect, objective=_finite(c.objective), gain=_finite(c.gain), z=_finite(c.z),
+                    fit_gain=_finite(c.fit_gain), fit_z=_finite(c.fit_z),
                     params={k: float(v) for k, v in c.values.items()}, magnitude=float(c.magnitude),
                     magnitude_key=head, magnitude_se=_finite(c.magnitude_se),
                     magnitude_folds=[float(m) for m in c.fold_magnitudes],
@@ -785,6 +824,7 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
         extended_objective=_finite(d.extended_objective),
         gain_percent=_finite(d.gain_percent),
         z_critical=float(d.z_critical),
+        noise_objective=_finite(d.noise_objective), noise_objective_sd=_finite(d.noise_objective_sd),
         params_file=params_file,
         unexplained=bool(d.unexplained),
         leftovers=[left(lo) for lo in d.leftovers],
@@ -843,8 +883,8 @@ def summary_lines(d: Diagnosis) -> list[str]:
         mark = "*" if c.effect == d.cause else ("=" if c.effect in d.ambiguous else " ")
         head = effect_by_name(c.effect).headline
         unit = effect_by_name(c.effect).param(head).unit
-        lines.append(f" {mark} {c.effect:22s} held-out gain {100 * c.gain:+7.2f} %  z = {c.z:7.1f}  "
-                     f"{head} = {c.magnitude:.4g} +- {c.magnitude_se:.2g} {unit}")
+        lines.append(f" {mark} {c.effect:22s} fit gain z = {c.fit_z:8.1f}  held-out gain {100 * c.gain:+7.2f} % "
+                     f"z = {c.z:7.1f}  {head} = {c.magnitude:.4g} +- {c.magnitude_se:.2g} {unit}")
     if d.cause:
         lines.append(f"cause: {d.cause} (z > {d.z_critical:.2f} needed); held-out F_O {d.baseline_objective:.4g} -> "
                      f"{d.extended_objective:.4g} ({d.gain_percent:.1f} % lower)")
