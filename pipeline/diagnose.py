@@ -205,6 +205,8 @@ def _clip_values(effect: str, values: dict) -> dict:
     return out
 
 
+X_SCALE = "jac"
+FTOL = 1e-12
 _FAILED = 1e3  # a residual where a simulation failed: the trust region steps back
 
 
@@ -256,8 +258,8 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
         return J
 
     x0 = np.clip(objective.x0, np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf))
-    res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                        max_nfev=max(2, int(iterations)), ftol=1e-8, xtol=1e-8, gtol=1e-10)
+    res = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale=X_SCALE,
+                        max_nfev=max(2, int(iterations)), ftol=FTOL, xtol=FTOL, gtol=1e-12)
     x = np.asarray(res.x, float)
     r = fun(x)
     f = float(r @ r)
@@ -510,8 +512,13 @@ class Leftover:
 
     @property
     def above_noise(self) -> bool:
-        """The systematic residual is larger than the noise in phi or in omega_f."""
-        return self.phi_systematic_rad > self.phi_noise_rad or self.omega_systematic_rad_s > self.omega_noise_rad_s
+        """The systematic residual is well above the noise: more than twice it (four times its power),
+        in phi or in omega_f. A fit that is merely not quite at its minimum leaves less."""
+        return (self.phi_systematic_rad > WELL_ABOVE * self.phi_noise_rad
+                or self.omega_systematic_rad_s > WELL_ABOVE * self.omega_noise_rad_s)
+
+
+WELL_ABOVE = 2.0
 
 
 def leftover(name: str, exp: AngleSeries, rm: Remeasured | None) -> Leftover:
