@@ -1,0 +1,169 @@
+"""The model diagnosis on runs with an effect hidden in them (short runs; tests_diagnose_slow.py: 60 s).
+
+The runs are simulated with the effect switched on, quantised to a 4096-count
+encoder with a little noise, and written as recordings that say nothing of the
+model (``hide_model``): the diagnosis sees only what a rig's recording holds,
+through the same code path as ``rig diagnose``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from model.errors import RigError
+from model.params import load_params, paper_params
+from pipeline.diagnose import (DiagnoseSettings, HeldOut, diagnose, measured_motion, paired_z, remeasure,
+                               signature_scores)
+from pipeline.fit_config import paper_fit_config
+from pipeline.identify import prepare_run
+from pipeline.recording import EncoderResolution, write_recording
+from pipeline.signals import angle_series
+from pipeline.simulation import simulate_recording
+from rig.cli import app
+
+P = paper_params()
+CFG = paper_fit_config()
+U0 = (-10.8, -8.0, -6.5)  # the paper's three identification runs
+
+
+def hidden_runs(params, duration_s, noise_rad=1e-4, seed=0):
+    """The paper's three runs on a rig with ``params``: 4096 counts, white noise before the counter."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for u in U0:
+        rec = simulate_recording(params, u, duration_s, encoder=EncoderResolution(4096, 4096), hide_model=True)
+        if noise_rad:
+            q = 2 * math.pi / 4096
+            th = rec.theta_rad + noise_rad * rng.standard_normal(len(rec))
+            ph = rec.phi_rad + noise_rad * rng.standard_normal(len(rec))
+            rec = replace(rec, theta_rad=(np.floor(th / q) + 0.5) * q, phi_rad=(np.floor(ph / q) + 0.5) * q,
+                          theta_counts=None, phi_counts=None)
+        assert rec.meta.params == ""  # nothing of the model in the file
+        out.append(rec)
+    return out
+
+
+def write_runs(tmp_path, recs, tag):
+    paths = []
+    for u, rec in zip(U0, recs):
+        path = tmp_path / f"{tag}{u}V.h5"
+        write_recording(path, rec)
+        paths.append(path)
+    return paths
+
+
+def test_signature_ranks_the_hidden_effect_first_on_the_true_baseline():
+    recs = hidden_runs(P.with_effect("phi-offset", delta_phi=0.02), 6.0, noise_rad=0.0)
+    runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(recs, U0)]
+    scores = signature_scores(P, [measured_motion(r, 0.04, 4) for r in runs],
+                              ["phi-offset", "guide-tilt", "crank-imbalance", "air-drag"])
+    assert scores[0].effect == "phi-offset"
+    assert scores[0].values["delta_phi"] == pytest.approx(0.02, rel=0.05)
+    assert scores[0].explained > 3 * scores[1].explained  # guide-tilt shifts phi too, and comes second
+
+
+def _held_out(point_f, step=0.01):
+    exp = angle_series(np.arange(2000) / 100.0, -np.arange(2000) * 0.5, np.zeros(2000))
+    return HeldOut(0, exp, exp, float(point_f.sum()), exp.length_rad, point_f)
+
+
+def test_paired_z_sees_a_consistent_gain_and_not_noise():
+    rng = np.random.default_rng(1)
+    n = 99_000
+    base = np.abs(rng.normal(1.0, 0.1, n)) * 1e-6
+    better = base * 0.5
+    z, gain = paired_z([_held_out(base)], [_held_out(better)])
+    assert z > 20 and gain == pytest.approx(0.5)
+    zs = [paired_z([_held_out(base)], [_held_out(np.abs(base + rng.normal(0, 2e-8, n)))])[0]
+          for _ in range(20)]
+    assert abs(np.mean(zs)) < 1.0 and np.std(zs) < 2.0  # a difference that is only noise: z ~ N(0, 1)
+
+
+def test_the_noise_floor_is_what_quantisation_does_to_the_model():
+    recs = hidden_runs(P, 6.0, noise_rad=0.0)
+    run = prepare_run(recs[1], CFG, source="-8V")
+    rm = remeasure(run, CFG, P)
+    exact = remeasure(prepare_run(simulate_recording(P, -8.0, 6.0), CFG, source="exact"), CFG, P)
+    # the recording at the true parameters differs from the clean simulation as the re-measurement does
+    resid = run.series.phi_rad - rm.clean.phi_rad
+    assert np.sqrt(np.mean(resid ** 2)) == pytest.approx(rm.noise.phi_rad, rel=0.15)
+    assert rm.noise.phi_rad == pytest.approx(2 * math.pi / 4096 / math.sqrt(12), rel=0.3)
+    assert exact.noise.phi_rad < 1e-3 * rm.noise.phi_rad  # no encoder given, no noise found beyond it
+    assert rm.extra_noise_rad == (0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def tilt_case(tmp_path_factory):
+    """A rig with its guide tilted by 0.01 rad, diagnosed through the CLI on 8 s runs."""
+    tmp = tmp_path_factory.mktemp("tilt")
+    paths = write_runs(tmp, hidden_runs(P.with_effect("guide-tilt", alpha=0.01), 8.0), "tilt")
+    result = CliRunner().invoke(app, ["diagnose", *map(str, paths), "--out", str(tmp / "diag"), "--refit", "2"])
+    return tmp, paths, result
+
+
+def test_rig_diagnose_names_a_hidden_tilt_and_its_size(tilt_case):
+    tmp, _, result = tilt_case
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp / "diag" / "report.json").read_text())
+    assert report["cause"] == "guide-tilt"
+    cand = next(c for c in report["candidates"] if c["name"] == "guide-tilt")
+    assert cand["magnitude"] == pytest.approx(0.01, rel=0.25)
+    assert cand["params"]["alpha"] == cand["magnitude"]
+    for key in ("candidates", "baseline_objective", "extended_objective", "gain_percent", "params_file",
+                "unexplained"):
+        assert key in report
+    for c in report["candidates"]:
+        assert {"name", "objective", "gain", "params", "magnitude"} <= set(c)
+    assert report["extended_objective"] < report["baseline_objective"]
+    assert report["gain_percent"] > 50
+    assert report["unexplained"] is False
+    ext = load_params(report["params_file"])
+    assert ext.effects["guide-tilt"]["alpha"] == pytest.approx(0.01, rel=0.25)
+    for fig in ("residuals", "signatures", "harmonics", "candidates", "models", "leftovers"):
+        assert (tmp / "diag" / f"{fig}.png").stat().st_size > 10_000
+    assert "cause: guide-tilt" in result.output
+
+
+def test_rig_diagnose_refuses_to_overwrite_and_bad_input(tilt_case):
+    tmp, paths, _ = tilt_case
+    runner = CliRunner()
+    again = runner.invoke(app, ["diagnose", *map(str, paths), "--out", str(tmp / "diag")])
+    assert again.exit_code == 2 and "exists" in again.output and "--force" in again.output
+    one = runner.invoke(app, ["diagnose", str(paths[0]), "--out", str(tmp / "other")])
+    assert one.exit_code == 2 and "at least two" in one.output
+    bad = runner.invoke(app, ["diagnose", *map(str, paths), "--out", str(tmp / "other"), "--candidates", "gremlins"])
+    assert bad.exit_code == 2 and "unknown effect" in bad.output
+    assert not (tmp / "other" / "report.json").exists()
+
+
+def test_no_hidden_effect_gives_no_cause():
+    runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(P, 8.0, seed=3), U0)]
+    d = diagnose(runs, P, CFG, DiagnoseSettings(refit=2))
+    assert d.cause is None and d.ambiguous == ()
+    assert not d.unexplained
+    assert d.extended == d.baseline.params
+    for c in d.candidates:
+        assert c.fit_z < d.z_critical or c.z < d.z_critical
+
+
+def test_phi_offset_and_guide_tilt_are_told_apart():
+    """Both shift the pendulum's mean angle; only the tilt also pulls the slider along the guide."""
+    for name, values in (("phi-offset", dict(delta_phi=0.01)), ("guide-tilt", dict(alpha=0.01))):
+        runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(P.with_effect(name, **values), 8.0), U0)]
+        d = diagnose(runs, P, CFG, DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2))
+        assert d.cause == name, [(c.effect, c.z, c.gain) for c in d.candidates]
+        assert d.candidate(name).magnitude == pytest.approx(0.01, rel=0.25)
+
+
+def test_the_diagnosis_needs_two_runs_and_known_candidates():
+    recs = hidden_runs(P, 3.0, noise_rad=0.0)
+    run = prepare_run(recs[0], CFG, source="a")
+    with pytest.raises(RigError, match="at least two"):
+        diagnose([run], P, CFG)
+    with pytest.raises(RigError, match="unknown effect"):
+        diagnose([run, run], P, CFG, DiagnoseSettings(candidates=("gremlins",)))

@@ -1,0 +1,67 @@
+"""Every effect of the catalogue hidden in the paper's three 60 s runs, diagnosed at full length.
+
+Slow (run with ``pytest -m slow``): each case is a whole diagnosis of three
+60 s runs through ``rig diagnose``'s code path. The magnitudes are ones a
+real rig could show and lie above what the refitted baseline absorbs
+(docs/effects.md); the runs are quantised to a 4096-count encoder with a
+little white noise before the counter. The tests know the answer only to
+check it: the recordings carry no parameters.
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from model.params import paper_params
+from rig.cli import app
+from test_diagnose import hidden_runs, write_runs
+
+pytestmark = pytest.mark.slow
+
+P = paper_params()
+
+CASES = [
+    ("motor-inductance", dict(tau_e=0.03)),
+    ("air-drag", dict(c_a=1e-5, r_a=0.1)),
+    ("crank-imbalance", dict(m_e_e=5e-4, delta=1.0)),
+    ("pivot-stribeck", dict(M_st=2e-3, v_st=0.8)),
+    ("guide-tilt", dict(alpha=0.005)),
+    ("phi-offset", dict(delta_phi=0.02)),
+    ("theta-offset", dict(delta_theta=0.015)),
+    ("slider-load-friction", dict(mu_N=0.04)),
+]
+
+
+def _diagnose(tmp_path, params, tag, *extra):
+    paths = write_runs(tmp_path, hidden_runs(params, 60.0, seed=hash(tag) % 1000), tag)
+    out = tmp_path / f"diag-{tag}"
+    result = CliRunner().invoke(app, ["diagnose", *map(str, paths), "--out", str(out), *extra])
+    assert result.exit_code == 0, result.output
+    print(result.output)
+    return json.loads((out / "report.json").read_text())
+
+
+@pytest.mark.parametrize("name, values", CASES, ids=[c[0] for c in CASES])
+def test_each_hidden_effect_is_named_with_its_magnitude(tmp_path, name, values):
+    report = _diagnose(tmp_path, P.with_effect(name, **values), name)
+    assert report["cause"] == name, [(c["name"], c["z"], c["fit_z"], c["gain"]) for c in report["candidates"]]
+    head = next(c for c in report["candidates"] if c["name"] == name)
+    truth = values[head["magnitude_key"]]
+    assert head["magnitude"] == pytest.approx(truth, rel=0.25)
+    assert report["gain_percent"] > 0
+    print(f"{name}: magnitude {head['magnitude']:.4g} (truth {truth:g}), held-out gain {report['gain_percent']:.1f} %, "
+          f"{report['seconds']['total']:.0f} s")
+
+
+def test_no_hidden_effect_gives_no_cause_at_full_length(tmp_path):
+    report = _diagnose(tmp_path, P, "none")
+    assert report["cause"] is None
+    assert report["unexplained"] is False
+
+
+@pytest.mark.parametrize("name, values", [("phi-offset", dict(delta_phi=0.01)), ("guide-tilt", dict(alpha=0.01))])
+def test_the_near_miss_pair_is_told_apart_at_full_length(tmp_path, name, values):
+    report = _diagnose(tmp_path, P.with_effect(name, **values), f"near-{name}")
+    assert report["cause"] == name
