@@ -512,13 +512,14 @@ class Leftover:
 
     @property
     def above_noise(self) -> bool:
-        """The systematic residual is well above the noise: more than twice it (four times its power),
-        in phi or in omega_f. A fit that is merely not quite at its minimum leaves less."""
+        """The systematic residual is well above the noise: more than three times it (nine times its
+        power), in phi or in omega_f. A fit that stopped in one of F_O's shallow local minima leaves
+        up to about twice the noise (docs/diagnose.md)."""
         return (self.phi_systematic_rad > WELL_ABOVE * self.phi_noise_rad
                 or self.omega_systematic_rad_s > WELL_ABOVE * self.omega_noise_rad_s)
 
 
-WELL_ABOVE = 2.0
+WELL_ABOVE = 3.0
 
 
 def leftover(name: str, exp: AngleSeries, rm: Remeasured | None) -> Leftover:
