@@ -385,6 +385,29 @@ def diagnose_cmd(
                f"extended parameter set: {data['params_file']} ({_duration(time.perf_counter() - t0)})")
 
 
+@app.command("demo")
+@user_errors
+def demo_cmd(
+    effect: str = typer.Option(None, "--effect", help="Effect to hide in the simulated rig (model/effects.py), or "
+                               "'none'; default: one at random."),
+    seed: int = typer.Option(None, "--seed", help="Seed of the random choice of effect."),
+    out: Path = typer.Option(Path("demo"), "--out", help="Directory for the recordings, the fits and index.html."),
+    duration: float = typer.Option(20.0, "--duration", help="Length of each run in s (the paper: 60)."),
+    speed: float = typer.Option(10.0, "--speed", help="Simulated rig's time per wall time."),
+    rounds: int = typer.Option(2, "--rounds", help="Bootstrap rounds per identification stage (the paper: 20)."),
+    force: bool = typer.Option(False, "--force", help="Run again over an existing demo directory."),
+):
+    """The whole story on the simulated rig: hidden effect, three runs, identification, diagnosis, report."""
+    from rig.demo import run_demo
+
+    t0 = time.perf_counter()
+    result = run_demo(out, effect=effect, seed=seed, duration_s=duration, speed=speed, rounds=rounds, force=force,
+                      say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
+    verdict = "right" if result.diagnosis["cause"] == (None if result.effect == "none" else result.effect) else "wrong"
+    typer.echo(f"hidden: {result.effect} {result.truth}; found: {result.diagnosis['cause']} ({verdict}); "
+               f"open {result.page} ({_duration(time.perf_counter() - t0)})")
+
+
 @app.command("compare")
 @user_errors
 def compare_cmd(
