@@ -131,6 +131,10 @@ class Params:
         object.__setattr__(self, "effects", _frozen(self.effects))
         validate(self)
 
+    def __reduce__(self):
+        # the read-only views of ``effects`` do not pickle; plain dicts do, and __post_init__ freezes them again
+        return (_rebuild, (self.values(), {k: dict(v) for k, v in self.effects.items()}))
+
     def replace(self, **changes) -> "Params":
         """A copy with some values changed: ``p.replace(K_M=0.03)``; effects by name too."""
         effects = {k: dict(v) for k, v in self.effects.items()}
@@ -163,6 +167,10 @@ class Params:
     def values(self) -> dict[str, float]:
         """The paper's symbols as a plain dict (effects not included)."""
         return {name: getattr(self, name) for name in NAMES}
+
+
+def _rebuild(values: dict, effects: dict) -> Params:
+    return Params(**values, effects=effects)
 
 
 def validate(p: Params, path: object = None) -> None:

@@ -62,7 +62,9 @@ class DiagnoseSettings:
     refit: int = 3                 # leading candidates (by signature) refitted and validated
     fit_iterations: int = 25       # residual evaluations of each full-data least-squares fit
     fold_iterations: int = 10      # of each leave-one-out fit (they start next to their answer)
-    stage_s: float = 15.0          # each start is first fitted on this much of each run, s
+    stage_s: float = 5.0           # each start is first fitted on this much of each run, s
+    stage_iterations: int = 50     # residual evaluations of each of those first fits
+    full_starts: int = 2           # the best first fits that go on to a fit on the whole runs
     scan_s: float = 5.0            # length of each run in the profile scan of an effect's magnitude, s
     scan_iterations: int = 3       # baseline fit at each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
@@ -650,7 +652,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     base_start = start.without_effects()
 
     say("refitting the paper's model")
-    first = fit_model(runs, config, base_start, settings.fit_iterations, workers=workers, duration_s=settings.stage_s)
+    first = fit_model(runs, config, base_start, settings.stage_iterations, workers=workers,
+                      duration_s=settings.stage_s)
     baseline = fit_model(runs, config, first.params, settings.fit_iterations, workers=workers)
     runs, notes = _parted(list(runs), baseline, config, settings.parting_rad, workers)
     if any("part after" in n for n in notes):
@@ -698,11 +701,14 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                   base_start.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[1]))]
         starts += scan_starts(runs, config, baseline.params, sc.effect, suggestions, settings.scan_s,
                               settings.scan_iterations, workers=workers)
-        # every start fitted on the first stage_s of the runs, the best one then on the whole runs
-        short = [fit_model(runs, config, st, settings.fit_iterations, effect=sc.effect, workers=workers,
-                           duration_s=settings.stage_s) for st in starts]
-        full = fit_model(runs, config, min(short, key=lambda f: f.f).params, settings.fit_iterations,
-                         effect=sc.effect, workers=workers)
+        # Every start is fitted on the first stage_s of the runs, the best ones then on the whole runs.
+        # A short window first, as the identification does: over the whole runs F_O has valleys where
+        # the baseline's parameters hold part of the effect, and a start from a baseline fitted without
+        # it lies in one of them (a tilt of the guide taken up by r and I_O, say).
+        short = sorted((fit_model(runs, config, st, settings.stage_iterations, effect=sc.effect, workers=workers,
+                                  duration_s=settings.stage_s) for st in starts), key=lambda f: f.f)
+        full = min((fit_model(runs, config, s.params, settings.fit_iterations, effect=sc.effect, workers=workers)
+                    for s in short[: max(1, settings.full_starts)]), key=lambda f: f.f)
         # The folds start from the full-data fit, as the baseline's folds start from the baseline's: the
         # held-out run has seen both starts alike (docs/diagnose.md).
         folds, ho = [], []

@@ -115,3 +115,14 @@ def test_toml_text_parses_back_exactly():
     import tomllib
     data = tomllib.loads(params_to_toml(p))
     assert data["I_b"] == 1.234567890123e-6
+
+
+def test_a_parameter_set_with_an_effect_survives_pickling():
+    # process pools and checkpoints pickle parameter sets
+    import pickle
+
+    p = paper_params().with_effect("guide-tilt", alpha=0.01).replace(K_M=0.031)
+    q = pickle.loads(pickle.dumps(p))
+    assert q == p and q.effects["guide-tilt"]["alpha"] == 0.01 and q.K_M == 0.031
+    with pytest.raises(TypeError):
+        q.effects["guide-tilt"]["alpha"] = 0.0  # still read-only
