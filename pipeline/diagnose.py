@@ -59,14 +59,15 @@ class DiagnoseSettings:
     """How the diagnosis runs. The defaults are what ``rig diagnose`` uses."""
 
     candidates: tuple[str, ...] | None = None  # effect names to try (None: the whole catalogue)
-    refit: int = 3                 # leading candidates (by signature) refitted and validated
+    refit: int = 3                 # leading candidates by signature refitted and validated ...
+    refit_screened: int = 2        # ... and by the profile scan
     fit_iterations: int = 25       # residual evaluations of each full-data least-squares fit
     fold_iterations: int = 10      # of each leave-one-out fit (they start next to their answer)
     stage_s: float = 5.0           # each start is first fitted on this much of each run, s
     stage_iterations: int = 50     # residual evaluations of each of those first fits
     full_starts: int = 2           # the best first fits that go on to a fit on the whole runs
     scan_s: float = 5.0            # length of each run in the profile scan of an effect's magnitude, s
-    scan_iterations: int = 3       # baseline fit at each point of that scan
+    scan_iterations: int = 5       # residual evaluations of the fit from each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
     tie_z: float = 2.0             # two candidates whose held-out difference is below this z are a tie
     derivative_window_s: float = 0.04   # Savitzky-Golay window for the measured accelerations, s
@@ -276,54 +277,83 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
     return Fit(effect, objective.params_at(x), f, cfg.names, values, se, jac_count[0], time.perf_counter() - t0)
 
 
-def _headline_grid(prm, suggested: float) -> list[float]:
-    """Values of an effect's headline for the start scan: around the signature's suggestion.
+def _headline_grid(prm, anchors: Sequence[float]) -> list[float]:
+    """Values of an effect's headline for the profile scan, around each anchor, within the bounds.
 
-    A refitted baseline hides part of an effect, so its signature tends to
-    under-state the magnitude; the grid reaches thirty times above the
-    suggestion (and a third below), within the bounds.
+    The anchors are the signature's suggestions and the catalogue's typical
+    magnitude. A refitted baseline hides part of an effect, so a suggestion
+    tends to under-state it: the grid reaches ten times above an anchor (and
+    a third below); for a signed headline both signs are tried.
     """
-    if prm.scale == "log":
-        s = suggested if suggested > prm.lower else prm.default
-        vals = [s * f for f in (0.3, 1.0, 3.0, 10.0, 30.0)]
-    else:
-        s = suggested if suggested != 0 else prm.default
-        vals = [s * f for f in (0.5, 1.0, 2.0, 4.0)]
-    return sorted({min(max(v, prm.lower), prm.upper) for v in vals})
+    vals = []
+    for a in anchors:
+        if prm.scale == "log":
+            a = a if a > prm.lower else prm.default
+            vals += [a * f for f in (0.3, 1.0, 3.0, 10.0)]
+        else:
+            a = a if a != 0 else prm.default
+            vals += [a * f for f in (0.5, 1.0, 2.0, -1.0)]
+    vals = sorted(min(max(v, prm.lower), prm.upper) for v in vals)
+    out = []
+    for v in vals:  # one point where two anchors' grids come within 20 % of each other
+        if not out or abs(v - out[-1]) > 0.2 * max(abs(v), abs(out[-1])):
+            out.append(v)
+    return out
 
 
-def scan_starts(runs: Sequence[Run], config: FitConfig, base: Params, effect: str, suggested: Sequence[dict],
-                duration_s: float, iterations: int, keep: int = 2, workers: int | None = None) -> list[Params]:
-    """Starts for an effect's fit: a profile of F_O over its headline, the baseline refitted at each value.
+@dataclass(frozen=True)
+class Screen:
+    """The profile scan of one candidate: its best points, as starts, and what they gain on the scan window."""
+
+    effect: str
+    starts: tuple[Params, ...]     # the best points of the profile, best first
+    f: float                       # F_O of the best point on the scan window
+    gain: float                    # 1 - f / (the baseline's F_O on the window, given the same fit)
+
+
+def screen(runs: Sequence[Run], config: FitConfig, base: Params, effect: str, suggested: Sequence[dict],
+           duration_s: float, iterations: int, f_base: float, keep: int = 2,
+           workers: int | None = None) -> Screen:
+    """Scan of an effect's headline: a few least-squares steps of baseline plus effect from each grid value.
 
     Where a baseline parameter has absorbed part of an effect (T_S takes the
-    mean of a load-dependent slider friction, b1 an imbalance in line with the
-    crank pin), F_O over the effect's magnitude alone has a valley the fit
-    cannot leave: adding the effect double-counts what the baseline already
-    holds. So at each value of a coarse grid of the headline (the effect's
-    other parameters at the signature's suggestion) the baseline's parameters
-    get a short least-squares fit on the first ``duration_s`` of each run, and
-    the best points of this profile are the starts. Plus the suggestions.
+    mean of a load-dependent slider friction, b1 and I_O an imbalance of the
+    crank), the signature regression on the refitted baseline sees little of
+    it, and F_O has valleys that a fit from one start does not leave. So from
+    each value of a coarse grid of the headline (around the signature's
+    suggestions and the catalogue's typical magnitude; the effect's other
+    parameters at a suggestion or their typical value) the baseline's and the
+    effect's parameters together get ``iterations`` least-squares steps on the
+    first ``duration_s`` of each run. (Holding the effect fixed while the
+    baseline moves does not work: the baseline has taken up the effect, and
+    a few steps do not give it back.) The best points are the starts of the
+    candidate's own fit, and the best F_O against ``f_base`` (the baseline's,
+    fitted the same way) ranks the candidates next to their signature.
     """
     eff = effect_by_name(effect)
     head = eff.param(eff.headline)
-    tried, seen = [], []
-    for sug in suggested:
-        s0 = float(sug.get(head.key, head.default))
-        if any(abs(s0 - s1) <= 0.2 * max(abs(s0), abs(s1)) for s1 in seen):
-            continue  # the same suggestion twice: one scan is enough
-        seen.append(s0)
-        for v in _headline_grid(head, s0):
-            values = _clip_values(effect, {**sug, head.key: v})
+    typical = {p.key: p.default for p in eff.params}
+    others = [dict(s) for s in suggested if s] + [typical]
+    anchors = [float(s.get(head.key, head.default)) for s in others]
+    tried, seen = [], set()
+    for rest in others:
+        for v in _headline_grid(head, anchors):
+            values = _clip_values(effect, {**rest, head.key: v})
+            key = tuple(round(x, 6) for x in values.values())
+            if key in seen:
+                continue
+            seen.add(key)
             try:
                 start = base.with_effect(effect, **values)
             except RigError:
                 continue
-            f = fit_model(runs, config, start, iterations, workers=workers, duration_s=duration_s)
+            f = fit_model(runs, config, start, iterations, effect=effect, workers=workers, duration_s=duration_s)
             if math.isfinite(f.f):
                 tried.append((f.f, f.params))
     tried.sort(key=lambda fp: fp[0])
-    return [p for _, p in tried[:keep]]
+    best = tried[0][0] if tried else math.inf
+    gain = 1.0 - best / f_base if f_base > 0 and math.isfinite(best) else 0.0
+    return Screen(effect, tuple(p for _, p in tried[:keep]), best, gain)
 
 
 @dataclass(frozen=True, eq=False)
@@ -555,6 +585,7 @@ class Candidate:
     magnitude: float               # the headline value of the full-data fit, SI
     magnitude_se: float            # its standard error (sensitivity at the fit), SI
     fold_magnitudes: tuple[float, ...]
+    screen_gain: float             # what the best point of its profile scan gains on the scan window
 
     @property
     def values(self) -> dict:
@@ -573,6 +604,7 @@ class Diagnosis:
     residuals: tuple[RunResiduals, ...]      # of the baseline's full-data fit
     noise: tuple[NoiseLevel, ...]
     signatures: tuple[SignatureScore, ...]   # every candidate's signature score, best first
+    screens: tuple[Screen, ...]              # every candidate's profile scan, in the order of the signatures
     candidates: tuple[Candidate, ...]        # the leading ones, refitted, in order of held-out gain
     noise_objective: float                   # F_O of the measurement noise alone (the floor of any fit)
     noise_objective_sd: float                # its standard deviation
@@ -688,19 +720,31 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     base_obj = held_out_objective(base_ho)
     clock["baseline folds"] = time.perf_counter() - t
 
+    say(f"screening the {len(candidates)} candidates: a profile of F_O over each one's magnitude")
+    t = time.perf_counter()
+    f_window = fit_model(runs, config, baseline.params, settings.scan_iterations, workers=workers,
+                         duration_s=settings.scan_s).f
+    screens = {sc.effect: screen(runs, config, baseline.params, sc.effect,
+                                 [sc.values, start_scores[sc.effect].values], settings.scan_s,
+                                 settings.scan_iterations, f_window, workers=workers) for sc in scores}
+    clock["screening"] = time.perf_counter() - t
+
+    # the leading candidates: the best by their signature on the refit and on the given parameter set, and
+    # the best by the profile scan (which sees what the refit absorbed)
+    by_screen = sorted(scores, key=lambda sc: -screens[sc.effect].gain)
+    best_start = max(start_scores.values(), key=lambda s: s.explained).effect
     leading = list(scores[: max(1, settings.refit)])
-    best_start = max(start_scores.values(), key=lambda s: s.explained)
-    if all(s.effect != best_start.effect for s in leading):
-        leading.append(next(s for s in scores if s.effect == best_start.effect))
+    for sc in [next(s for s in scores if s.effect == best_start), *by_screen[: max(1, settings.refit_screened)]]:
+        if sc not in leading:
+            leading.append(sc)
     cands = []
     for k, sc in enumerate(leading):
         say(f"candidate {k + 1}/{len(leading)}: {sc.effect}")
         t = time.perf_counter()
         suggestions = [sc.values, start_scores[sc.effect].values]
         starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[0])),
-                  base_start.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[1]))]
-        starts += scan_starts(runs, config, baseline.params, sc.effect, suggestions, settings.scan_s,
-                              settings.scan_iterations, workers=workers)
+                  base_start.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[1])),
+                  *screens[sc.effect].starts]
         # Every start is fitted on the first stage_s of the runs, the best ones then on the whole runs.
         # A short window first, as the identification does: over the whole runs F_O has valleys where
         # the baseline's parameters hold part of the effect, and a start from a baseline fitted without
@@ -729,7 +773,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
             objective=held_out_objective(ho), gain=gain, z=z, fit_gain=fit_gain,
             fit_z=fit_gain / noise_sd if noise_sd > 0 else math.inf,
             magnitude=float(full.params.effects[sc.effect][head]), magnitude_se=float(full.se[k_head]),
-            fold_magnitudes=tuple(float(f.params.effects[sc.effect][head]) for f in folds)))
+            fold_magnitudes=tuple(float(f.params.effects[sc.effect][head]) for f in folds),
+            screen_gain=screens[sc.effect].gain))
         clock[f"candidate {sc.effect}"] = time.perf_counter() - t
     cands.sort(key=lambda c: -c.gain)
 
@@ -771,7 +816,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     clock["total"] = time.perf_counter() - t0
     return Diagnosis(
         sources=tuple(names), baseline=baseline, baseline_folds=tuple(base_folds), baseline_held_out=tuple(base_ho),
-        baseline_objective=base_obj, residuals=res, noise=noise, signatures=tuple(scores), candidates=tuple(cands),
+        baseline_objective=base_obj, residuals=res, noise=noise, signatures=tuple(scores),
+        screens=tuple(screens[sc.effect] for sc in scores), candidates=tuple(cands),
         noise_objective=noise_f, noise_objective_sd=noise_sd,
         cause=cause, ambiguous=ambiguous, z_critical=z_crit, extended=extended,
         extended_objective=held_out_objective(ext_ho), leftovers=left, baseline_leftovers=base_left,
@@ -818,7 +864,8 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
                     params={k: float(v) for k, v in c.values.items()}, magnitude=float(c.magnitude),
                     magnitude_key=head, magnitude_se=_finite(c.magnitude_se),
                     magnitude_folds=[float(m) for m in c.fold_magnitudes],
-                    signature_share=float(c.signature.explained), fit_objective=float(c.fit.f))
+                    signature_share=float(c.signature.explained), screen_gain=_finite(c.screen_gain),
+                    fit_objective=float(c.fit.f))
 
     def left(lo: Leftover) -> dict:
         return dict(run=lo.run, phi_systematic_rad=_finite(lo.phi_systematic_rad), phi_noise_rad=_finite(lo.phi_noise_rad),
@@ -832,8 +879,8 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
         magnitude_se=None if chosen is None else _finite(chosen.magnitude_se),
         ambiguous=list(d.ambiguous),
         candidates=[cand(c) for c in d.candidates],
-        signatures=[dict(name=s.effect, share=float(s.explained), suggested=s.values, column=s.column)
-                    for s in d.signatures],
+        signatures=[dict(name=s.effect, share=float(s.explained), suggested=s.values, column=s.column,
+                         screen_gain=_finite(sc.gain)) for s, sc in zip(d.signatures, d.screens)],
         baseline_objective=_finite(d.baseline_objective),
         extended_objective=_finite(d.extended_objective),
         gain_percent=_finite(d.gain_percent),

@@ -93,14 +93,20 @@ def plot_harmonics(path, diagnosis, *, max_order: float = 12.0, force: bool = Fa
 
 
 def plot_candidates(path, diagnosis, *, force: bool = False) -> Path:
-    """Every candidate's signature share; the refitted ones' held-out gain and significance."""
+    """Every candidate's signature share and scan gain; the refitted ones' held-out gain and significance."""
     fig = new_figure(11.0, 4.2)
     ax0, ax1 = fig.subplots(1, 2)
     sig = diagnosis.signatures
     names = [s.effect for s in sig]
-    ax0.barh(names[::-1], [100 * s.explained for s in sig][::-1], color="0.5")
-    ax0.set_xlabel("share of the inverse-dynamics residual explained [%]")
-    ax0.set_title("signature ranking (all candidates)", fontsize="small")
+    y = np.arange(len(names))[::-1]
+    ax0.barh(y + 0.2, [100 * s.explained for s in sig], height=0.4, color="0.5",
+             label="signature: share of the inverse-dynamics residual explained")
+    ax0.barh(y - 0.2, [100 * max(sc.gain, 0.0) for sc in diagnosis.screens], height=0.4, color="tab:blue",
+             label="profile scan: F_O gained on the first seconds")
+    ax0.set_yticks(y, names)
+    ax0.set_xlabel("[%]")
+    ax0.legend(fontsize="x-small", loc="lower right")
+    ax0.set_title("every candidate, ranked two ways", fontsize="small")
     cands = diagnosis.candidates
     if cands:
         labels = [c.effect for c in cands][::-1]
@@ -125,29 +131,30 @@ def plot_models(path, diagnosis, runs, base_sims, ext_sims, *, revolutions: floa
                 force: bool = False) -> Path:
     """Data, paper's model and extended model over the last revolutions of each run, with residuals."""
     n = len(runs)
-    fig = new_figure(11.0, 3.2 * n + 0.6)
-    axes = fig.subplots(n, 2, squeeze=False)
-    for row, run, b, e in zip(axes, runs, base_sims, ext_sims):
+    fig = new_figure(11.0, 3.6 * n + 0.6)
+    # each run: the signals above, their residuals below on the same x axis
+    axes = fig.subplots(2 * n, 2, squeeze=False, gridspec_kw=dict(height_ratios=[3, 1] * n))
+    for k, (run, b, e) in enumerate(zip(runs, base_sims, ext_sims)):
+        row, res_row = axes[2 * k], axes[2 * k + 1]
         exp = run.series
         rev = exp.travelled_rad / TWO_PI
         keep = rev >= rev[-1] - revolutions
-        for ax, get, unit, name in ((row[0], lambda s: s.phi_rad, "rad", r"$\phi$"),
-                                    (row[1], lambda s: s.omega_f_rad_s, "rad/s", r"$\omega_f$")):
+        for ax, res_ax, get, unit, name in ((row[0], res_row[0], lambda s: s.phi_rad, "rad", r"$\phi$"),
+                                            (row[1], res_row[1], lambda s: s.omega_f_rad_s, "rad/s", r"$\omega_f$")):
+            ax.sharex(res_ax)
             ax.plot(rev[keep], get(exp)[keep], color=EXP_COLOR, lw=1.6, label="recording")
             if b is not None:
                 ax.plot(rev[keep], get(b)[keep], color=BASE_COLOR, lw=0.9, label="paper's model")
+                res_ax.plot(rev[keep], get(exp)[keep] - get(b)[keep], color=BASE_COLOR, lw=0.6)
             if e is not None and diagnosis.cause:
                 ax.plot(rev[keep], get(e)[keep], color=EXT_COLOR, lw=0.9, ls="--", label=f"+ {diagnosis.cause}")
+                res_ax.plot(rev[keep], get(exp)[keep] - get(e)[keep], color=EXT_COLOR, lw=0.6)
             ax.set_ylabel(f"{name} [{unit}]")
             ax.set_title(run.source or "run", fontsize="small")
-            ax.set_xlabel("crank revolutions travelled")
-            inset = ax.inset_axes([0.0, -0.62, 1.0, 0.32])
-            if b is not None:
-                inset.plot(rev[keep], get(exp)[keep] - get(b)[keep], color=BASE_COLOR, lw=0.6)
-            if e is not None and diagnosis.cause:
-                inset.plot(rev[keep], get(exp)[keep] - get(e)[keep], color=EXT_COLOR, lw=0.6)
-            inset.set_ylabel("residual", fontsize="x-small")
-            inset.tick_params(labelsize="x-small")
+            ax.tick_params(labelbottom=False)
+            res_ax.set_ylabel(f"residual [{unit}]", fontsize="x-small")
+            res_ax.tick_params(labelsize="x-small")
+            res_ax.set_xlabel("crank revolutions travelled", fontsize="small")
         row[0].legend(fontsize="x-small", loc="upper left")
     fig.suptitle("The models against the data (last revolutions of each run)")
     return save_figure(fig, path, force)

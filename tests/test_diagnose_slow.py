@@ -1,7 +1,9 @@
 """Every effect of the catalogue hidden in the paper's three 60 s runs, diagnosed at full length.
 
-Slow (run with ``pytest -m slow``): each case is a whole diagnosis of three
-60 s runs through ``rig diagnose``'s code path. The magnitudes are ones a
+Slow (run with ``pytest -m slow``): each case is the user's path on three
+60 s runs, ``rig identify`` of the paper's model (two bootstrap rounds of
+150/50 iterations per stage, as in ``rig demo``, then the polish) and
+``rig diagnose --params`` from the identified set. The magnitudes are ones a
 real rig could show and lie above what the refitted baseline absorbs
 (docs/effects.md); the runs are quantised to a 4096-count encoder with a
 little white noise before the counter. The tests know the answer only to
@@ -10,6 +12,8 @@ check it: the recordings carry no parameters.
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -34,10 +38,27 @@ CASES = [
 ]
 
 
+FIT_TOML = Path(__file__).resolve().parents[1] / "configs" / "fit.toml"
+
+
+def _quick_fit_config(tmp_path):
+    text = FIT_TOML.read_text()
+    for key, value in (("n_rounds", 2), ("maxiter_full", 150), ("maxiter_boot", 50)):
+        text = re.sub(rf"^{key}\s*=\s*\d+", f"{key} = {value}", text, flags=re.M)
+    path = tmp_path / "fit-quick.toml"
+    path.write_text(text)
+    return path
+
+
 def _diagnose(tmp_path, params, tag, *extra):
-    paths = write_runs(tmp_path, hidden_runs(params, 60.0, seed=hash(tag) % 1000), tag)
+    paths = write_runs(tmp_path, hidden_runs(params, 60.0, seed=sum(map(ord, tag))), tag)
+    fitted = tmp_path / f"fit-{tag}.toml"
+    runner = CliRunner()
+    result = runner.invoke(app, ["identify", *map(str, paths), "--fit", str(_quick_fit_config(tmp_path)),
+                                 "--out", str(fitted)])
+    assert result.exit_code == 0, result.output
     out = tmp_path / f"diag-{tag}"
-    result = CliRunner().invoke(app, ["diagnose", *map(str, paths), "--out", str(out), *extra])
+    result = runner.invoke(app, ["diagnose", *map(str, paths), "--params", str(fitted), "--out", str(out), *extra])
     assert result.exit_code == 0, result.output
     print(result.output)
     return json.loads((out / "report.json").read_text())
