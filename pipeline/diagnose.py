@@ -44,7 +44,7 @@ from scipy import signal, stats
 
 from model.effects import CATALOGUE, effect_by_name
 from model.errors import RigError
-from model.params import Params
+from model.params import Params, paper_params
 from model.signatures import Motion, residual, signature
 from pipeline.fit_config import EFFECT_PREFIX, FitConfig, param_value, with_values
 from pipeline.identify import Objective, Run, integrated_autocorrelation
@@ -705,9 +705,15 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     t = time.perf_counter()
     motions = [measured_motion(r, settings.derivative_window_s, settings.decimate) for r in runs]
     scores = signature_scores(baseline.params, motions, candidates)
-    # the refit may have absorbed part of an effect (an imbalance in line with the crank pin is a shift
-    # of b1): the signature on the given parameter set shows the whole of it, and is a second start
-    start_scores = {s.effect: s for s in signature_scores(base_start, motions, candidates)}
+    # The refit may have absorbed part of an effect (an imbalance in line with the crank pin is a shift
+    # of b1), and so may the given parameters if they were identified without it: the signature on
+    # the given parameters and on the paper's values (the physical prior, in the fitted parameters
+    # only) shows more of it, and each is a further start.
+    references = [base_start]
+    paper = base_start.replace(**{n: v for n, v in paper_params().values().items() if n in config.names})
+    if paper != base_start:
+        references.append(paper)
+    ref_scores = [{s.effect: s for s in signature_scores(ref, motions, candidates)} for ref in references]
     clock["signatures"] = time.perf_counter() - t
 
     say("leave-one-out fits of the paper's model")
@@ -725,25 +731,25 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     f_window = fit_model(runs, config, baseline.params, settings.scan_iterations, workers=workers,
                          duration_s=settings.scan_s).f
     screens = {sc.effect: screen(runs, config, baseline.params, sc.effect,
-                                 [sc.values, start_scores[sc.effect].values], settings.scan_s,
+                                 [sc.values, *(rs[sc.effect].values for rs in ref_scores)], settings.scan_s,
                                  settings.scan_iterations, f_window, workers=workers) for sc in scores}
     clock["screening"] = time.perf_counter() - t
 
-    # the leading candidates: the best by their signature on the refit and on the given parameter set, and
-    # the best by the profile scan (which sees what the refit absorbed)
+    # the leading candidates: the best by their signature on the refit and on each reference, and the best
+    # by the scan (which sees what the refit absorbed)
     by_screen = sorted(scores, key=lambda sc: -screens[sc.effect].gain)
-    best_start = max(start_scores.values(), key=lambda s: s.explained).effect
+    by_ref = [max(rs.values(), key=lambda s: s.explained).effect for rs in ref_scores]
     leading = list(scores[: max(1, settings.refit)])
-    for sc in [next(s for s in scores if s.effect == best_start), *by_screen[: max(1, settings.refit_screened)]]:
+    for sc in [*(s for s in scores if s.effect in by_ref), *by_screen[: max(1, settings.refit_screened)]]:
         if sc not in leading:
             leading.append(sc)
     cands = []
     for k, sc in enumerate(leading):
         say(f"candidate {k + 1}/{len(leading)}: {sc.effect}")
         t = time.perf_counter()
-        suggestions = [sc.values, start_scores[sc.effect].values]
-        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[0])),
-                  base_start.with_effect(sc.effect, **_clip_values(sc.effect, suggestions[1])),
+        starts = [baseline.params.with_effect(sc.effect, **_clip_values(sc.effect, sc.values)),
+                  *(ref.with_effect(sc.effect, **_clip_values(sc.effect, rs[sc.effect].values))
+                    for ref, rs in zip(references, ref_scores)),
                   *screens[sc.effect].starts]
         # Every start is fitted on the first stage_s of the runs, the best ones then on the whole runs.
         # A short window first, as the identification does: over the whole runs F_O has valleys where

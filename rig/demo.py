@@ -157,7 +157,8 @@ def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, roun
     found = next((c for c in report["candidates"] if c["name"] == cause), None)
     par_rows = [(n, f"{v0:.4g}", f"{v:.4g}", f"{100 * se:.2g} %", "not determined" if n in fit.undetermined else "")
                 for n, v0, v, se in zip(fit.names, fit.initial, fit.values, fit.sensitivity.rse)]
-    cand_rows = [(c["name"], f"{100 * c['signature_share']:.1f} %", f"{c['fit_z']:.1f}" if c["fit_z"] is not None else "-",
+    cand_rows = [(c["name"], f"{100 * c['signature_share']:.1f} %", f"{100 * (c['screen_gain'] or 0):.1f} %",
+                  f"{c['fit_z']:.1f}" if c["fit_z"] is not None else "-",
                   f"{c['z']:.1f}" if c["z"] is not None else "-", f"{100 * c['gain']:.1f} %" if c["gain"] is not None else "-",
                   f"{c['magnitude_key']} = {c['magnitude']:.4g} +- {c['magnitude_se'] or float('nan'):.2g}")
                  for c in report["candidates"]]
@@ -199,11 +200,12 @@ def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, roun
         _img("diagnosis/residuals.png", "residuals against the crank revolution"),
         _img("diagnosis/signatures.png", "mean residual over the crank phase and over phi"),
         _img("diagnosis/harmonics.png", "residual spectra in crank harmonics"),
-        "<p>Every candidate of the catalogue ranked by its residual signature; the leading ones refitted and "
+        "<p>Every candidate of the catalogue ranked by its residual signature and by a short scan of its "
+        "magnitude; the leading ones refitted and "
         "validated on runs left out of their fit. A cause must beat the noise on all runs and be confirmed on "
         f"the left-out runs, at z above {report['z_critical']:.2f} (family-wise false-alarm rate 1e-3).</p>",
         _img("diagnosis/candidates.png", "candidates: signature share and held-out significance"),
-        _table(cand_rows, ["candidate", "signature share", "z (all runs)", "z (held out)", "held-out gain",
+        _table(cand_rows, ["candidate", "signature share", "scan gain", "z (all runs)", "z (held out)", "held-out gain",
                            "fitted magnitude"]),
         _img("diagnosis/models.png", "the paper's model and the extended model against the data"),
         _img("diagnosis/leftovers.png", "what each model leaves, against the noise"),

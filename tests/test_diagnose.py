@@ -167,3 +167,18 @@ def test_the_diagnosis_needs_two_runs_and_known_candidates():
         diagnose([run], P, CFG)
     with pytest.raises(RigError, match="unknown effect"):
         diagnose([run, run], P, CFG, DiagnoseSettings(candidates=("gremlins",)))
+
+
+def test_the_scan_grid_reaches_past_each_anchor_and_stays_in_bounds():
+    from model.effects import effect_by_name
+    from pipeline.diagnose import _headline_grid
+
+    m = effect_by_name("crank-imbalance").param("m_e_e")
+    grid = _headline_grid(m, [1e-5, m.default])
+    assert grid == sorted(grid) and m.lower <= grid[0] and grid[-1] <= m.upper
+    for anchor in (1e-5, m.default):  # a third below to ten times above each anchor
+        assert min(grid) <= 0.3 * anchor * 1.001 and any(g >= 10 * anchor * 0.999 for g in grid)
+    assert all(b > 1.2 * a for a, b in zip(grid, grid[1:]))  # near-duplicates merged
+    tilt = effect_by_name("guide-tilt").param("alpha")
+    signed = _headline_grid(tilt, [0.004])
+    assert min(signed) < 0 < max(signed)  # a signed headline is tried with both signs
