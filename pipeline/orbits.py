@@ -270,7 +270,9 @@ def _cluster_stats(phi, v, n, floor):
     # A transient still dying out moves each point less and less from one
     # return to the next; a torus near resonance moves it steadily along an arc.
     steps = np.array_split(np.hypot(*(rn[n:] - rn[:-n]).T), 3)
-    shrink = float(np.median(steps[2]) / max(np.median(steps[0]), 1e-300))
+    # too few returns to see a trend: no shrinking
+    shrink = float(np.median(steps[2]) / max(np.median(steps[0]), 1e-300)) if steps[0].size and steps[2].size \
+        else 1.0
     robust = 1.4826 * np.median(np.abs(res), axis=0)
     off = int(np.any(np.abs(res) > floor, axis=1).sum())
     return _Candidate(n, sigma, sep, drift, shrink, robust, off, float(np.abs(res).max()))
@@ -498,6 +500,8 @@ def _smallest_equivalent_divisor(phi, v, n, floor, alpha):
     its end state.
     """
     m = phi.size // 3
+    if m <= n + 1:
+        return n  # too few points in the last third to compare groupings
     phi, v = phi[-m:], v[-m:]
     c_n = _cluster_stats(phi, v, n, floor)
     for d in range(1, n):
