@@ -57,7 +57,7 @@ REL_STEP = 1e-3       # relative step of the parameter sensitivities
 # (label, effect, fixed shape values, magnitudes of the headline; the TYPICAL-th is the catalogue's typical one)
 TYPICAL = 2
 LADDERS = [
-    ("motor-inductance", "motor-inductance", {}, (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1)),
+    ("motor-inductance", "motor-inductance", {}, (5e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1)),
     ("air-drag", "air-drag", {"r_a": 0.1}, (5e-7, 1.5e-6, 5e-6, 1.5e-5, 5e-5)),
     ("crank-imbalance (delta = 0)", "crank-imbalance", {"delta": 0.0}, (3e-5, 1e-4, 5e-4, 1e-3, 3e-3)),
     ("crank-imbalance (delta = pi/2)", "crank-imbalance", {"delta": math.pi / 2}, (3e-5, 1e-4, 5e-4, 1e-3, 3e-3)),

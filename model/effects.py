@@ -85,7 +85,7 @@ CATALOGUE: tuple[Effect, ...] = (
             "C_O together with the back-EMF; with inductance they separate, and all of C_O is taken as "
             "back-EMF (c_O is not identifiable from these runs). Small brushed gearmotors have L/R of "
             "0.1-2 ms; a long cable or a current-limited supply can make it look like 10 ms or more."),
-        params=(EffectParam("tau_e", "s", "electrical time constant L/R", 1e-3, 1e-4, 0.2, "log", 0.0),),
+        params=(EffectParam("tau_e", "s", "electrical time constant L/R", 1e-3, 5e-4, 0.2, "log", 0.0),),
         headline="tau_e",
         states=1,
     ),

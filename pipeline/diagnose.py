@@ -334,10 +334,11 @@ def screen(runs: Sequence[Run], config: FitConfig, base: Params, effect: str, su
     head = eff.param(eff.headline)
     typical = {p.key: p.default for p in eff.params}
     others = [dict(s) for s in suggested if s] + [typical]
-    anchors = [float(s.get(head.key, head.default)) for s in others]
     tried, seen = [], set()
     for rest in others:
-        for v in _headline_grid(head, anchors):
+        # around this suggestion's own magnitude and the typical one: a suggestion's other parameters
+        # belong with its magnitude
+        for v in _headline_grid(head, [float(rest.get(head.key, head.default)), head.default]):
             values = _clip_values(effect, {**rest, head.key: v})
             key = tuple(round(x, 6) for x in values.values())
             if key in seen:

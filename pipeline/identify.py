@@ -69,13 +69,15 @@ class Run:
     initial_rule: str            # "meta.initial" or "first sample, at rest"
     t0_s: float                  # first sample time, s; the simulation starts here
     rate_hz: float               # the recording's sampling rate; the simulation's output grid
-    series: AngleSeries          # the recording in the angle domain (whole run)
+    series: AngleSeries          # the recording in the angle domain (up to end_s)
     notes: tuple[str, ...] = ()
+    switch_off_s: float | None = None   # when the profile went to 0 V for good (the acquisition's end), s
 
     @property
     def end_s(self) -> float:
-        """Time of the last sample, s."""
-        return float(self.recording.time_s[-1])
+        """Time of the last sample analysed, s: the last sample, or the final switch-off before it."""
+        last = float(self.recording.time_s[-1])
+        return last if self.switch_off_s is None else min(last, self.switch_off_s)
 
     def y0(self, params: Params) -> tuple[float, float, float, float]:
         """The physical initial state of the simulation under ``params``.
@@ -104,6 +106,21 @@ class Run:
         if duration_s is None:
             return self.series
         return self.series.first_seconds(self.t0_s + duration_s, source=self.source)
+
+
+def switch_off_time(profile: VoltageProfile) -> float | None:
+    """When the profile goes to 0 V and stays there after driving the motor (s), or None.
+
+    An acquisition ends by setting 0 V (``rig acquire``'s shutdown): what
+    follows is the rundown, and when the supply really switched is known only
+    to within the host's latency (a block of the serial stream, 10-60 ms), a
+    timing error that the angle domain does see while the crank slows down.
+    """
+    u = np.asarray(profile.u_V)
+    nonzero = np.flatnonzero(u != 0.0)
+    if u[-1] != 0.0 or nonzero.size == 0:
+        return None
+    return float(profile.t_s[nonzero[-1] + 1])
 
 
 def profile_from_samples(time_s, voltage_V, rtol: float = 1e-9) -> VoltageProfile:
@@ -196,9 +213,16 @@ def prepare_run(rec: Recording, config: FitConfig, source: str = "") -> Run:
     series = angle_series(rec.time_s, rec.theta_rad, rec.phi_rad, T_f_s=config.T_f_s, step_rad=config.step_rad,
                           rate_hz=meta.sample_rate_hz, omega0_rad_s=initial[2], theta0_rad=initial[0],
                           source=source or None)
+    off = switch_off_time(profile)
+    if off is not None and off < float(rec.time_s[-1]):
+        series = series.first_seconds(off, source=source or None)
+        notes.append(f"the profile goes to 0 V for good at t = {off:.3f} s: the run is analysed up to there "
+                     f"(the {float(rec.time_s[-1]) - off:.2f} s after it are the rundown)")
+    else:
+        off = None
     return Run(source=source, recording=rec, profile=profile, profile_rule=rule, initial=initial,
                initial_rule=irule, t0_s=float(rec.time_s[0]), rate_hz=meta.sample_rate_hz, series=series,
-               notes=tuple(notes))
+               notes=tuple(notes), switch_off_s=off)
 
 
 def load_runs(paths: Sequence, config: FitConfig) -> list[Run]:

@@ -210,7 +210,7 @@ def test_blocked_crank_torque_rises_as_first_order_lag():
 def test_tau_e_to_zero_gives_the_papers_model_at_first_order():
     base = simulate(P, u=-10.8, t_span=(0.0, 2.0), rate_hz=200.0)
     errs = []
-    for tau in (1e-3, 5e-4, 2.5e-4):
+    for tau in (2e-3, 1e-3, 5e-4):
         r = simulate(P.with_effect("motor-inductance", tau_e=tau), u=-10.8, t_span=(0.0, 2.0), rate_hz=200.0)
         errs.append(max(np.max(np.abs(r.theta - base.theta)), np.max(np.abs(r.phi - base.phi))))
     assert errs[0] < 0.05
