@@ -251,3 +251,22 @@ def test_the_polish_walks_back_to_the_parameters_of_an_exact_recording(exact_run
     # it never makes things worse: at the truth it keeps the start
     again = polish(obj, obj.x0, 3)
     assert again.f <= again.f_start
+
+
+def test_a_run_is_analysed_up_to_the_final_switch_off():
+    # rig acquire ends every run by setting 0 V; the rundown after it is left out, and a profile
+    # that never switches off (a simulation) is analysed whole
+    from pipeline.identify import prepare_run, switch_off_time
+    from pipeline.simulation import simulate_recording
+
+    P = paper_params()
+    cfg = paper_fit_config()
+    profile = VoltageProfile.steps([0.2, 3.0], [-8.0, 0.0])
+    assert switch_off_time(profile) == 3.0
+    assert switch_off_time(VoltageProfile.step(-8.0)) is None
+    assert switch_off_time(VoltageProfile.steps([0.0, 1.0, 2.0], [-8.0, 0.0, -6.0])) is None  # 0 V, then on again
+    run = prepare_run(simulate_recording(P, profile, 4.0), cfg)
+    whole = prepare_run(simulate_recording(P, -8.0, 4.0), cfg)
+    assert run.end_s == 3.0 and whole.end_s == pytest.approx(4.0, abs=1e-3)
+    assert run.series.t_s[run.series.n_reached - 1] <= 3.0 < whole.series.t_s[whole.series.n_reached - 1]
+    assert any("0 V for good" in n for n in run.notes)
