@@ -60,13 +60,13 @@ class DiagnoseSettings:
 
     candidates: tuple[str, ...] | None = None  # effect names to try (None: the whole catalogue)
     refit: int = 3                 # leading candidates by signature refitted and validated ...
-    refit_screened: int = 2        # ... and by the profile scan
+    refit_screened: int = 2        # ... and by the scan of their magnitude
     fit_iterations: int = 25       # residual evaluations of each full-data least-squares fit
     fold_iterations: int = 10      # of each leave-one-out fit (they start next to their answer)
     stage_s: float = 5.0           # each start is first fitted on this much of each run, s
     stage_iterations: int = 50     # residual evaluations of each of those first fits
     full_starts: int = 2           # the best first fits that go on to a fit on the whole runs
-    scan_s: float = 5.0            # length of each run in the profile scan of an effect's magnitude, s
+    scan_s: float = 5.0            # length of each run in the scan of an effect's magnitude, s
     scan_iterations: int = 5       # residual evaluations of the fit from each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
     tie_z: float = 2.0             # two candidates whose held-out difference is below this z are a tie
@@ -278,7 +278,7 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
 
 
 def _headline_grid(prm, anchors: Sequence[float]) -> list[float]:
-    """Values of an effect's headline for the profile scan, around each anchor, within the bounds.
+    """Values of an effect's headline for the scan, around each anchor, within the bounds.
 
     The anchors are the signature's suggestions and the catalogue's typical
     magnitude. A refitted baseline hides part of an effect, so a suggestion
@@ -303,10 +303,10 @@ def _headline_grid(prm, anchors: Sequence[float]) -> list[float]:
 
 @dataclass(frozen=True)
 class Screen:
-    """The profile scan of one candidate: its best points, as starts, and what they gain on the scan window."""
+    """The scan of one candidate: its best points, as starts, and what they gain on the scan window."""
 
     effect: str
-    starts: tuple[Params, ...]     # the best points of the profile, best first
+    starts: tuple[Params, ...]     # the best points of the scan, best first
     f: float                       # F_O of the best point on the scan window
     gain: float                    # 1 - f / (the baseline's F_O on the window, given the same fit)
 
@@ -586,7 +586,7 @@ class Candidate:
     magnitude: float               # the headline value of the full-data fit, SI
     magnitude_se: float            # its standard error (sensitivity at the fit), SI
     fold_magnitudes: tuple[float, ...]
-    screen_gain: float             # what the best point of its profile scan gains on the scan window
+    screen_gain: float             # what the best point of its scan gains on the scan window
 
     @property
     def values(self) -> dict:
@@ -605,7 +605,7 @@ class Diagnosis:
     residuals: tuple[RunResiduals, ...]      # of the baseline's full-data fit
     noise: tuple[NoiseLevel, ...]
     signatures: tuple[SignatureScore, ...]   # every candidate's signature score, best first
-    screens: tuple[Screen, ...]              # every candidate's profile scan, in the order of the signatures
+    screens: tuple[Screen, ...]              # every candidate's scan, in the order of the signatures
     candidates: tuple[Candidate, ...]        # the leading ones, refitted, in order of held-out gain
     noise_objective: float                   # F_O of the measurement noise alone (the floor of any fit)
     noise_objective_sd: float                # its standard deviation
@@ -727,7 +727,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     base_obj = held_out_objective(base_ho)
     clock["baseline folds"] = time.perf_counter() - t
 
-    say(f"screening the {len(candidates)} candidates: a profile of F_O over each one's magnitude")
+    say(f"screening the {len(candidates)} candidates: a scan of each one's magnitude on the first "
+        f"{settings.scan_s:g} s")
     t = time.perf_counter()
     f_window = fit_model(runs, config, baseline.params, settings.scan_iterations, workers=workers,
                          duration_s=settings.scan_s).f

@@ -102,7 +102,7 @@ def plot_candidates(path, diagnosis, *, force: bool = False) -> Path:
     ax0.barh(y + 0.2, [100 * s.explained for s in sig], height=0.4, color="0.5",
              label="signature: share of the inverse-dynamics residual explained")
     ax0.barh(y - 0.2, [100 * max(sc.gain, 0.0) for sc in diagnosis.screens], height=0.4, color="tab:blue",
-             label="profile scan: F_O gained on the first seconds")
+             label="scan of its magnitude: F_O gained on the first seconds")
     ax0.set_yticks(y, names)
     ax0.set_xlabel("[%]")
     ax0.legend(fontsize="x-small", loc="lower right")
