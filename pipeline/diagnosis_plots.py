@@ -150,7 +150,7 @@ def plot_models(path, diagnosis, runs, base_sims, ext_sims, *, revolutions: floa
                 ax.plot(rev[keep], get(e)[keep], color=EXT_COLOR, lw=0.9, ls="--", label=f"+ {diagnosis.cause}")
                 res_ax.plot(rev[keep], get(exp)[keep] - get(e)[keep], color=EXT_COLOR, lw=0.6)
             ax.set_ylabel(f"{name} [{unit}]")
-            ax.set_title(run.source or "run", fontsize="small")
+            ax.set_title(Path(run.source).name if run.source else "run", fontsize="small")
             ax.tick_params(labelbottom=False)
             res_ax.set_ylabel(f"residual [{unit}]", fontsize="x-small")
             res_ax.tick_params(labelsize="x-small")
