@@ -422,6 +422,19 @@ def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
     return float(sum(zs) / math.sqrt(len(zs))), gain
 
 
+def run_gains(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, ...]:
+    """b's relative gain in held-out F_O over a, run by run (-inf where b's simulation failed)."""
+    out = []
+    for ha, hb in zip(a, b):
+        if not math.isfinite(hb.integral):
+            out.append(-math.inf)
+        elif ha.integral > 0 and math.isfinite(ha.integral):
+            out.append((ha.integral - hb.integral) / ha.integral)
+        else:
+            out.append(0.0)
+    return tuple(out)
+
+
 def noise_objective(remeasured: Sequence, config: FitConfig) -> tuple[float, float]:
     """F_O of the measurement noise alone over the runs, and its standard deviation.
 
@@ -587,6 +600,7 @@ class Candidate:
     magnitude_se: float            # its standard error (sensitivity at the fit), SI
     fold_magnitudes: tuple[float, ...]
     screen_gain: float             # what the best point of its scan gains on the scan window
+    run_gains: tuple[float, ...]   # relative held-out gain on each left-out run
 
     @property
     def values(self) -> dict:
@@ -782,13 +796,16 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
             fit_z=fit_gain / noise_sd if noise_sd > 0 else math.inf,
             magnitude=float(full.params.effects[sc.effect][head]), magnitude_se=float(full.se[k_head]),
             fold_magnitudes=tuple(float(f.params.effects[sc.effect][head]) for f in folds),
-            screen_gain=screens[sc.effect].gain))
+            screen_gain=screens[sc.effect].gain, run_gains=run_gains(base_ho, ho)))
         clock[f"candidate {sc.effect}"] = time.perf_counter() - t
     cands.sort(key=lambda c: -c.gain)
 
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
-    # significant against the noise (all runs) and confirmed on runs left out of the fit
-    significant = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and c.gain > 0]
+    # Significant against the noise (all runs) and confirmed on runs left out of the fit: consistently
+    # better revolution by revolution (z), and better on most left-out runs. Not "lower total held-out
+    # F_O": with runs in different regimes one left-out run can be a regime the others do not cover,
+    # and its extrapolation error, not the effect, then decides the total (docs/diagnose.md).
+    significant = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and float(np.median(c.run_gains)) > 0]
     cause, ambiguous = None, ()
     if significant:
         best = significant[0]
@@ -812,6 +829,13 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     extended = chosen.fit.params if chosen else baseline.params
     ext_ho = chosen.held_out if chosen else tuple(base_ho)
     names = [r.source or f"run {i + 1}" for i, r in enumerate(runs)]
+    if chosen is not None and chosen.gain <= 0:
+        worst = int(np.argmin(chosen.run_gains))
+        better = sum(g > 0 for g in chosen.run_gains)
+        notes.append(f"{cause} predicts {better} of {len(runs)} left-out runs better (z = {chosen.z:.1f}), but the "
+                     f"total held-out F_O is higher: {names[worst]} predicted from the other runs is "
+                     f"{-100 * chosen.run_gains[worst]:.0f} % worse, a regime the other runs do not cover well "
+                     f"enough to extrapolate the extended model's parameters to it")
     # what is left is judged on the extended model fitted to all runs: held-out predictions also carry
     # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
     ext_rm = base_rm if chosen is None else [remeasure(r, config, extended) for r in runs]
@@ -873,6 +897,7 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
                     magnitude_key=head, magnitude_se=_finite(c.magnitude_se),
                     magnitude_folds=[float(m) for m in c.fold_magnitudes],
                     signature_share=float(c.signature.explained), screen_gain=_finite(c.screen_gain),
+                    run_gains=[_finite(g) for g in c.run_gains],
                     fit_objective=float(c.fit.f))
 
     def left(lo: Leftover) -> dict:
