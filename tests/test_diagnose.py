@@ -99,10 +99,18 @@ def test_the_noise_floor_is_what_quantisation_does_to_the_model():
 
 @pytest.fixture(scope="module")
 def tilt_case(tmp_path_factory):
-    """A rig with its guide tilted by 0.01 rad, diagnosed through the CLI on 8 s runs."""
+    """A rig with its guide tilted by 0.01 rad, diagnosed through the CLI on 8 s runs.
+
+    The start is off as an identification without the tilt leaves it (r and I_O took part of it up),
+    so the refit, the paper's values as a second reference and the scan are all on the path.
+    """
+    from model.params import save_params
+
     tmp = tmp_path_factory.mktemp("tilt")
     paths = write_runs(tmp, hidden_runs(P.with_effect("guide-tilt", alpha=0.01), 8.0), "tilt")
-    result = CliRunner().invoke(app, ["diagnose", *map(str, paths), "--out", str(tmp / "diag"), "--refit", "2"])
+    start = save_params(P.replace(r=1.1 * P.r, I_O=1.05 * P.I_O), tmp / "start.toml")
+    result = CliRunner().invoke(app, ["diagnose", *map(str, paths), "--params", str(start),
+                                      "--out", str(tmp / "diag"), "--refit", "2"])
     return tmp, paths, result
 
 
