@@ -107,7 +107,7 @@ def test_the_phi_offset_column_is_the_numerical_derivative_of_the_residual(motio
 def test_the_inductance_column_is_the_lag_of_the_torque(motion):
     """On the motion of the 5-state model, the paper's residual is tau_e (C_O theta'' - K_M u') to first order."""
     errs = []
-    for tau in (2e-4, 1e-4):
+    for tau in (1e-3, 5e-4):
         res = simulate(P.with_effect("motor-inductance", tau_e=tau), u=-8.0, t_span=(0.0, 3.0), rate_hz=500.0)
         mo = motion_from_result(res)
         keep = mo.t > 0.5  # after the electrical start (the step's u' is a delta the samples miss)
