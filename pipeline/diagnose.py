@@ -980,8 +980,9 @@ def summary_lines(d: Diagnosis) -> list[str]:
         lines.append(f" {mark} {c.effect:22s} fit gain z = {c.fit_z:8.1f}  held-out gain {100 * c.gain:+7.2f} % "
                      f"z = {c.z:7.1f}  {head} = {c.magnitude:.4g} +- {c.magnitude_se:.2g} {unit}")
     if d.cause:
+        change = f"{d.gain_percent:.1f} % lower" if d.gain_percent >= 0 else f"{-d.gain_percent:.1f} % higher"
         lines.append(f"cause: {d.cause} (z > {d.z_critical:.2f} needed); held-out F_O {d.baseline_objective:.4g} -> "
-                     f"{d.extended_objective:.4g} ({d.gain_percent:.1f} % lower)")
+                     f"{d.extended_objective:.4g} ({change})")
     elif d.ambiguous:
         lines.append(f"no single cause: {' and '.join(d.ambiguous)} explain the data equally well")
     else:

@@ -210,7 +210,8 @@ def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, roun
         _img("diagnosis/models.png", "the paper's model and the extended model against the data"),
         _img("diagnosis/leftovers.png", "what each model leaves, against the noise"),
         f"<p>Held-out F_O: {report['baseline_objective']:.4g} for the paper's model, "
-        f"{report['extended_objective']:.4g} for the extended model ({report['gain_percent']:.1f} % lower). "
+        f"{report['extended_objective']:.4g} for the extended model ({abs(report['gain_percent']):.1f} % "
+        f"{'lower' if report['gain_percent'] >= 0 else 'higher'}). "
         f"A residual well above the noise remains: {'yes' if report['unexplained'] else 'no'}. "
         "The extended parameter set is <code>diagnosis/extended.toml</code>, usable by every command.</p>",
         "<h2>4. What was hidden</h2>",
