@@ -214,6 +214,8 @@ def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, roun
         f"{'lower' if report['gain_percent'] >= 0 else 'higher'}). "
         f"A residual well above the noise remains: {'yes' if report['unexplained'] else 'no'}. "
         "The extended parameter set is <code>diagnosis/extended.toml</code>, usable by every command.</p>",
+        *(["<p>Notes of the diagnosis:</p><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in report["notes"])
+            + "</ul>"] if report["notes"] else []),
         "<h2>4. What was hidden</h2>",
         f"<p>Hidden: <b>{html.escape(truth_text)}</b>.<br>Found: <b>{html.escape(found_text)}</b> "
         f"<span class='{'ok' if verdict_ok else 'bad'}'>{'(right)' if verdict_ok else '(wrong)'}</span>.</p>",
