@@ -119,6 +119,21 @@ def simulate_cmd(
                f"mean crank speed over the second half {speed:.3f} rad/s")
 
 
+def _serve(rig, *lines: str) -> None:
+    """Run a simulated or replayed rig: print its two ports (and lines), serve until Ctrl-C or its error."""
+    with rig:
+        typer.echo(f"encoder: {rig.encoder_path}")
+        typer.echo(f"supply:  {rig.supply_path}")
+        for line in lines:
+            typer.echo(line)
+        sys.stdout.flush()
+        try:
+            while rig.error is None:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+
+
 @app.command("sim-device")
 @user_errors
 def sim_device(
@@ -139,15 +154,7 @@ def sim_device(
 
     faults = Faults(garbage, corrupt, drop, pause_at, pause, disconnect_after, supply_error_after, seed)
     sim = sim_rig_from_files(params, config, speed=speed, faults=faults)
-    with sim:
-        typer.echo(f"encoder: {sim.encoder_path}")
-        typer.echo(f"supply:  {sim.supply_path}")
-        sys.stdout.flush()
-        try:
-            while sim.error is None:
-                time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+    _serve(sim)
 
 
 def _stderr_line(text: str) -> None:
@@ -266,16 +273,7 @@ def replay_cmd(
     from rig.replay import replay_rig_from_file
 
     rig = replay_rig_from_file(recording, config, speed=speed)
-    with rig:
-        typer.echo(f"encoder: {rig.encoder_path}")
-        typer.echo(f"supply:  {rig.supply_path}")
-        typer.echo(f"replaying {rig.n_samples} samples at {rig.rate_hz:g} Hz x {speed:g} after START")
-        sys.stdout.flush()
-        try:
-            while rig.error is None:
-                time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+    _serve(rig, f"replaying {rig.n_samples} samples at {rig.rate_hz:g} Hz x {speed:g} after START")
 
 
 FIT_HELP = "Fit config (TOML, see configs/fit.toml); default: the paper's choice."
