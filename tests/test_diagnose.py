@@ -190,3 +190,25 @@ def test_the_scan_grid_reaches_past_each_anchor_and_stays_in_bounds():
     tilt = effect_by_name("guide-tilt").param("alpha")
     signed = _headline_grid(tilt, [0.004])
     assert min(signed) < 0 < max(signed)  # a signed headline is tried with both signs
+
+
+def test_rig_diagnose_reads_recordings_imported_from_csv(tmp_path):
+    # another acquisition system's CSV: no stored profile or initial state, the voltage from its samples
+    from pipeline.recording import export_csv
+
+    recs = hidden_runs(P.with_effect("phi-offset", delta_phi=0.03), 5.0)
+    runner = CliRunner()
+    imported = []
+    for u, rec in zip(U0, recs):
+        path = tmp_path / f"csv{u}V.h5"
+        csv = path.with_suffix(".csv")
+        export_csv(rec, csv)
+        out = path.with_name(path.stem + "-imported.h5")
+        assert runner.invoke(app, ["import", str(csv), str(out)]).exit_code == 0
+        imported.append(out)
+    result = runner.invoke(app, ["diagnose", *map(str, imported), "--out", str(tmp_path / "diag"),
+                                 "--candidates", "phi-offset,guide-tilt", "--refit", "2"])
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "diag" / "report.json").read_text())
+    assert report["cause"] == "phi-offset"
+    assert report["magnitude"] == pytest.approx(0.03, rel=0.25)
