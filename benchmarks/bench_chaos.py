@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.chaos import C_MAX, C_MIN, mean_square_displacement, zero_one_test  # noqa: E402
+from pipeline.dynamics.chaos import C_MAX, C_MIN, mean_square_displacement, zero_one_test  # noqa: E402
 
 N, N_C, N_NAIVE = 100_000, 100, 3
 

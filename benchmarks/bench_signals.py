@@ -19,8 +19,8 @@ from scipy import signal
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.objective import objective  # noqa: E402
-from pipeline.signals import DEFAULT_STEP_RAD, DEFAULT_T_F_S, angle_series, filter_coefficients, filter_speed  # noqa: E402
+from pipeline.fit.objective import objective  # noqa: E402
+from pipeline.data.signals import DEFAULT_STEP_RAD, DEFAULT_T_F_S, angle_series, filter_coefficients, filter_speed  # noqa: E402
 
 RATE_HZ = 3124.0
 

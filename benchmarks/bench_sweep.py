@@ -30,8 +30,8 @@ sys.path.insert(0, str(ROOT))
 
 from model.integrate import default_workers, simulate  # noqa: E402
 from model.params import paper_params  # noqa: E402
-from pipeline.bifurcation import SweepSettings, sweep  # noqa: E402
-from pipeline.orbits import classify_steady_state  # noqa: E402
+from pipeline.dynamics.bifurcation import SweepSettings, sweep  # noqa: E402
+from pipeline.dynamics.orbits import classify_steady_state  # noqa: E402
 
 SETTINGS = SweepSettings(-12.0, -8.0, 0.01, transient_s=300.0, revolutions=1000)
 
@@ -81,7 +81,7 @@ def main():
           f"{default_workers()} cores")
     par, t_par, _ = timed("parallel", lambda: sweep(p, SETTINGS))
     if args.out:
-        from pipeline.sweepfile import write_sweep, write_table_csv
+        from pipeline.dynamics.sweepfile import write_sweep, write_table_csv
 
         args.out.mkdir(parents=True, exist_ok=True)
         write_sweep(args.out / "sweep-up.h5", par, force=True)

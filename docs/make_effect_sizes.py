@@ -41,9 +41,9 @@ from model.effects import CATALOGUE  # noqa: E402
 from model.integrate import simulate, simulate_batch  # noqa: E402
 from model.params import paper_params  # noqa: E402
 from model.signatures import Motion, motion_from_result, residual, signature  # noqa: E402
-from pipeline.recording import EncoderResolution  # noqa: E402
-from pipeline.signals import angle_series  # noqa: E402
-from pipeline.simulation import recording_from_simulation  # noqa: E402
+from pipeline.data.recording import EncoderResolution  # noqa: E402
+from pipeline.data.signals import angle_series  # noqa: E402
+from pipeline.data.simulation import recording_from_simulation  # noqa: E402
 
 RUNS_V = (-10.8, -8.0, -6.5)
 T_S = 60.0

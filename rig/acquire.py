@@ -31,7 +31,7 @@ import numpy as np
 
 from model.errors import RigError
 from model.voltage import VoltageProfile
-from pipeline.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
+from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
                                 RecordingMeta, RecordingWriter, software_version, utc_now, write_recording)
 from rig.config import EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
 from rig.devices import DeviceError, Disconnected, EncoderDevice, EncoderInfo, Supply

@@ -43,7 +43,7 @@ def import_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
 ):
     """Import a CSV file (time_s,theta_rad,phi_rad,voltage_V) as an HDF5 recording."""
-    from pipeline.recording import import_csv, write_recording
+    from pipeline.data.recording import import_csv, write_recording
 
     rec = import_csv(csv_path)
     write_recording(out, rec, force=force)
@@ -58,7 +58,7 @@ def export_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
 ):
     """Export an HDF5 recording as CSV (time_s,theta_rad,phi_rad,voltage_V)."""
-    from pipeline.recording import export_csv, read_recording
+    from pipeline.data.recording import export_csv, read_recording
 
     rec = read_recording(recording)
     export_csv(rec, csv_path, force=force)
@@ -93,8 +93,8 @@ def simulate_cmd(
 ):
     """Simulate the model and write the run as a recording."""
     from model.voltage import load_profile
-    from pipeline.recording import EncoderResolution, write_recording
-    from pipeline.simulation import simulate_recording
+    from pipeline.data.recording import EncoderResolution, write_recording
+    from pipeline.data.simulation import simulate_recording
 
     if out.exists() and not force:
         raise RigError("exists; pass --force to overwrite", path=out)
@@ -280,7 +280,7 @@ FIT_HELP = "Fit config (TOML, see configs/fit.toml); default: the paper's choice
 
 
 def _fit_config_option(path: Path | None, seed: int | None = None):
-    from pipeline.fit_config import load_fit_config, paper_fit_config
+    from pipeline.fit.config import load_fit_config, paper_fit_config
 
     config = paper_fit_config() if path is None else load_fit_config(path)
     return config if seed is None else config.with_restart(seed=seed)
@@ -305,7 +305,7 @@ def identify_cmd(
 ):
     """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
     from model.params import save_params
-    from pipeline.identify import identify, load_runs, result_header, write_report
+    from pipeline.fit.identify import identify, load_runs, result_header, write_report
 
     if out.exists() and not force:
         raise RigError("exists; pass --force to overwrite", path=out)
@@ -361,8 +361,8 @@ def diagnose_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
-    from pipeline.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
-    from pipeline.identify import load_runs
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
+    from pipeline.fit.identify import load_runs
 
     config = _fit_config_option(fit, None)
     start = load_params_option(params)
@@ -418,8 +418,8 @@ def compare_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
-    from pipeline.compare import compare, plot_comparison, save_comparison
-    from pipeline.identify import load_runs
+    from pipeline.dynamics.compare import compare, plot_comparison, save_comparison
+    from pipeline.fit.identify import load_runs
 
     out = out if out is not None else Path(f"{run.stem}.compare.json")
     if out.exists() and not force:
@@ -489,8 +489,8 @@ def orbit_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """The steady state at one voltage, from the paper's initial state by default."""
-    from pipeline.plots import plot_orbit
-    from pipeline.steady import steady_orbit, write_orbit_json
+    from pipeline.dynamics.plots import plot_orbit
+    from pipeline.dynamics.steady import steady_orbit, write_orbit_json
 
     _refuse_existing([json_path, plot], force)
     if plot and not sample > 0:
@@ -525,8 +525,8 @@ def chaos_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing JSON file."),
 ):
     """K of the 0-1 test and the class of the steady state in a recording."""
-    from pipeline.recording import read_recording
-    from pipeline.steady import recording_orbit, write_orbit_json
+    from pipeline.data.recording import read_recording
+    from pipeline.dynamics.steady import recording_orbit, write_orbit_json
 
     _refuse_existing([json_path], force)
     orbit = recording_orbit(read_recording(recording), transient_s=transient, source=str(recording))
@@ -545,9 +545,9 @@ def portrait_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing PNG."),
 ):
     """Draw the phase portrait with Poincare points and the spectrum of phi for a recording."""
-    from pipeline.plots import plot_orbit
-    from pipeline.recording import read_recording
-    from pipeline.steady import recording_orbit
+    from pipeline.dynamics.plots import plot_orbit
+    from pipeline.data.recording import read_recording
+    from pipeline.dynamics.steady import recording_orbit
 
     _refuse_existing([out], force)
     orbit = recording_orbit(read_recording(recording), transient_s=transient, source=str(recording))
@@ -595,7 +595,7 @@ def _progress(label: str):
 
 def _settings(u0_min, u0_max, step, transient, start_transient, revolutions, segment, overlap,
               sequential, y0):
-    from pipeline.bifurcation import SweepSettings
+    from pipeline.dynamics.bifurcation import SweepSettings
 
     if u0_min >= u0_max:
         raise RigError(f"must be below --u0-max ({u0_max:g} V), got {u0_min:g} V", field="--u0-min")
@@ -629,9 +629,9 @@ def bifurcation_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Quasi-static sweep of u0 (paper Fig. 7): section points of phi, the class, period and K at each voltage."""
-    from pipeline.bifurcation import sweep, sweep_both
-    from pipeline.plots import plot_bifurcation
-    from pipeline.sweepfile import write_sweep, write_table_csv
+    from pipeline.dynamics.bifurcation import sweep, sweep_both
+    from pipeline.dynamics.plots import plot_bifurcation
+    from pipeline.dynamics.sweepfile import write_sweep, write_table_csv
 
     if direction not in ("up", "down", "both"):
         raise RigError(f"must be up, down or both, got {direction!r}", field="--direction")
@@ -689,9 +689,9 @@ def map_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Two-parameter map: an up-sweep of u0 for each value of a second parameter; class and K at each point."""
-    from pipeline.bifurcation import parameter_map
-    from pipeline.plots import plot_parameter_map
-    from pipeline.sweepfile import write_map, write_table_csv
+    from pipeline.dynamics.bifurcation import parameter_map
+    from pipeline.dynamics.plots import plot_parameter_map
+    from pipeline.dynamics.sweepfile import write_map, write_table_csv
 
     try:
         vals = [float(v) for v in values.split(",") if v.strip()]

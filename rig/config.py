@@ -53,7 +53,7 @@ class EncoderAxis:
         """The counts an ideal incremental encoder shows at ``angle_rad``, int64.
 
         floor, as a counter that steps when an edge passes (the same rule as
-        pipeline.simulation.quantise): to_rad(to_counts(a)) is within one count of a.
+        pipeline.data.simulation.quantise): to_rad(to_counts(a)) is within one count of a.
         """
         counts = (np.asarray(angle_rad, dtype=np.float64) + self.zero_offset_rad) / self.resolution_rad
         return np.floor(self.direction * counts).astype(np.int64)

@@ -20,7 +20,7 @@ import tomllib
 import numpy as np
 
 from model.errors import RigError
-from pipeline.recording import Recording
+from pipeline.data.recording import Recording
 from rig.config import EncoderAxis
 from rig.protocol import encode_reply
 from rig.simdevice import Faults, SimRig
@@ -114,7 +114,7 @@ def replay_rig_from_file(path, config_path=None, *, speed: float = 1.0) -> Repla
     """
     from pathlib import Path
 
-    from pipeline.recording import read_recording
+    from pipeline.data.recording import read_recording
     from rig.config import load_rig_config
 
     if not speed > 0:

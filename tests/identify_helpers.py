@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 
 from model.params import Params, paper_params
-from pipeline.fit_config import with_values
-from pipeline.recording import EncoderResolution, Recording
-from pipeline.simulation import simulate_recording
+from pipeline.fit.config import with_values
+from pipeline.data.recording import EncoderResolution, Recording
+from pipeline.data.simulation import simulate_recording
 
 PAPER_U0_V = (-10.8, -8.0, -6.5)   # Sect. 3: the three step runs, from the paper's initial state at rest
 COUNTS_PER_REV = 4096              # a realistic incremental encoder (1.5 mrad per count)

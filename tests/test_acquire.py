@@ -28,7 +28,7 @@ from model.errors import RigError
 from model.integrate import simulate
 from model.params import paper_params, params_to_toml
 from model.voltage import VoltageProfile
-from pipeline.recording import PARTIAL_SUFFIX, read_recording
+from pipeline.data.recording import PARTIAL_SUFFIX, read_recording
 from rig.acquire import (EXIT_CODES, DeviceClock, acquire, dry_run, initial_state, load_truth, rawlog_path,
                          recording_from_rawlog, recover, truth_path)
 from rig.config import load_rig_config, rig_config_from_toml
@@ -462,8 +462,8 @@ def test_a_replayed_recording_acquired_again_comes_back_identical(tmp_path):
 
 
 def test_rig_replay_serves_a_simulation_without_counts(tmp_path):
-    from pipeline.recording import write_recording
-    from pipeline.simulation import simulate_recording
+    from pipeline.data.recording import write_recording
+    from pipeline.data.simulation import simulate_recording
 
     sim_rec = simulate_recording(paper_params(), -9.0, 1.5, rate_hz=RATE)  # exact angles, no counts
     write_recording(tmp_path / "sim.h5", sim_rec)

@@ -15,11 +15,11 @@ import pytest
 from model.errors import RigError
 from model.integrate import Sections
 from model.params import paper_params
-from pipeline.bifurcation import SweepSettings, parameter_map, sweep, sweep_both
-from pipeline.orbits import SteadyState, same_attractor
-from pipeline.plots import plot_bifurcation, plot_parameter_map
-from pipeline.steady import settle
-from pipeline.sweepfile import read_map, read_sweep, write_map, write_sweep, write_table_csv
+from pipeline.dynamics.bifurcation import SweepSettings, parameter_map, sweep, sweep_both
+from pipeline.dynamics.orbits import SteadyState, same_attractor
+from pipeline.dynamics.plots import plot_bifurcation, plot_parameter_map
+from pipeline.dynamics.steady import settle
+from pipeline.dynamics.sweepfile import read_map, read_sweep, write_map, write_sweep, write_table_csv
 
 P = paper_params()
 # -10.6 .. -10.3 V: period 3 giving way to tori, with a second attractor near

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares, minimize
 
-import pipeline.bootstrap_restart as br
+import pipeline.fit.bootstrap_restart as br
 from model.errors import RigError
-from pipeline.bootstrap_restart import (
+from pipeline.fit.bootstrap_restart import (
     ParamSpec,
     RestartSettings,
     bootstrap_restart,

@@ -8,7 +8,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from model.errors import RigError
-from pipeline.chaos import (mean_square_displacement, phi_on_circle, subsample,
+from pipeline.dynamics.chaos import (mean_square_displacement, phi_on_circle, subsample,
                             translation_variables, wrap_angle, zero_one_test)
 
 
@@ -297,7 +297,7 @@ def test_subsample_picks_samples_at_the_stated_step():
 
 
 def test_k_curves_are_the_test_on_prefixes_and_on_subsamples():
-    from pipeline.chaos import k_against_length, k_against_step
+    from pipeline.dynamics.chaos import k_against_length, k_against_step
     x = logistic(3.97, 3000)
     K = k_against_length(x, [500, 3000], n_c=20)
     assert K[0] == zero_one_test(x[:500], n_c=20).K and K[1] == zero_one_test(x, n_c=20).K

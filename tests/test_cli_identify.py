@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from model.params import NAMES, load_params, paper_params, save_params
-from pipeline.recording import write_recording
+from pipeline.data.recording import write_recording
 from rig.cli import app
 from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
 

@@ -23,7 +23,7 @@ def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
         assert f'src="{src}"' in page and (out / src).stat().st_size > 10_000
     assert "(right)" in page and "found: phi-offset (right)" in result.output
     # the recordings came through the serial devices: frames, no model parameters in them
-    from pipeline.recording import read_recording
+    from pipeline.data.recording import read_recording
 
     rec = read_recording(out / "run-8.0V.h5")
     assert rec.meta.params == "" and rec.meta.status == "complete" and len(rec) > 5 * 3000

@@ -17,13 +17,13 @@ from typer.testing import CliRunner
 
 from model.errors import RigError
 from model.params import load_params, paper_params
-from pipeline.diagnose import (DiagnoseSettings, HeldOut, diagnose, measured_motion, paired_z, remeasure,
+from pipeline.diagnosis.diagnose import (DiagnoseSettings, HeldOut, diagnose, measured_motion, paired_z, remeasure,
                                signature_scores)
-from pipeline.fit_config import paper_fit_config
-from pipeline.identify import prepare_run
-from pipeline.recording import EncoderResolution, write_recording
-from pipeline.signals import angle_series
-from pipeline.simulation import simulate_recording
+from pipeline.fit.config import paper_fit_config
+from pipeline.fit.identify import prepare_run
+from pipeline.data.recording import EncoderResolution, write_recording
+from pipeline.data.signals import angle_series
+from pipeline.data.simulation import simulate_recording
 from rig.cli import app
 
 P = paper_params()
@@ -179,7 +179,7 @@ def test_the_diagnosis_needs_two_runs_and_known_candidates():
 
 def test_the_scan_grid_reaches_past_each_anchor_and_stays_in_bounds():
     from model.effects import effect_by_name
-    from pipeline.diagnose import _headline_grid
+    from pipeline.diagnosis.diagnose import _headline_grid
 
     m = effect_by_name("crank-imbalance").param("m_e_e")
     grid = _headline_grid(m, [1e-5, m.default])
@@ -194,7 +194,7 @@ def test_the_scan_grid_reaches_past_each_anchor_and_stays_in_bounds():
 
 def test_rig_diagnose_reads_recordings_imported_from_csv(tmp_path):
     # another acquisition system's CSV: no stored profile or initial state, the voltage from its samples
-    from pipeline.recording import export_csv
+    from pipeline.data.recording import export_csv
 
     recs = hidden_runs(P.with_effect("phi-offset", delta_phi=0.03), 5.0)
     runner = CliRunner()

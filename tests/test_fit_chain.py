@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.bootstrap_restart import ParamSpec, RestartSettings, bootstrap_restart, from_scaled, scaled_bounds
-from pipeline.objective import objective
-from pipeline.signals import angle_series
+from pipeline.fit.bootstrap_restart import ParamSpec, RestartSettings, bootstrap_restart, from_scaled, scaled_bounds
+from pipeline.fit.objective import objective
+from pipeline.data.signals import angle_series
 
 RATE_HZ = 3124.0
 U0_V = (-10.8, -8.0, -6.5)

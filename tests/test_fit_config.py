@@ -10,8 +10,8 @@ import pytest
 from model.effects import effect_by_name
 from model.errors import RigError
 from model.params import NAMES, paper_params
-from pipeline.bootstrap_restart import from_scaled, to_scaled
-from pipeline.fit_config import (PAPER_FIT_CONFIG, PAPER_HELD, FittedParam, load_fit_config, paper_fit_config,
+from pipeline.fit.bootstrap_restart import from_scaled, to_scaled
+from pipeline.fit.config import (PAPER_FIT_CONFIG, PAPER_HELD, FittedParam, load_fit_config, paper_fit_config,
                                  param_value, split_name, with_values)
 
 # Sect. 3 of the paper: the estimated vector p

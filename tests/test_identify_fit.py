@@ -20,8 +20,8 @@ import pytest
 
 from model.errors import RigError
 from model.params import paper_params
-from pipeline.fit_config import paper_fit_config
-from pipeline.identify import Objective, checkpoint_paths, identify, prepare_run
+from pipeline.fit.config import paper_fit_config
+from pipeline.fit.identify import Objective, checkpoint_paths, identify, prepare_run
 from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
 
 DETERMINED_RTOL = 0.05   # "within a few percent"
@@ -159,7 +159,7 @@ def test_an_encoder_read_at_the_edge_of_its_counts_is_fitted_as_the_phi_offset_e
     """Counts read as count * step: phi is half a count low; the phi-offset effect, fitted, finds it."""
     import math
 
-    from pipeline.recording import Recording
+    from pipeline.data.recording import Recording
 
     half = 0.5 * 2 * math.pi / 4096
     recs = [Recording(r.time_s, r.theta_rad - half, r.phi_rad - half, r.voltage_V, r.meta, r.theta_counts,

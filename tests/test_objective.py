@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.objective import combine, objective, run_integral
-from pipeline.signals import AngleSeries, angle_series
+from pipeline.fit.objective import combine, objective, run_integral
+from pipeline.data.signals import AngleSeries, angle_series
 
 
 def series(phi, omega, step=0.01, theta0=-np.pi / 2, direction=-1):

@@ -8,8 +8,8 @@ import pytest
 from scipy.optimize import brentq
 
 from model.errors import RigError
-from pipeline.chaos import wrap_angle
-from pipeline.orbits import (classify_steady_state, poincare_points, power_spectrum,
+from pipeline.dynamics.chaos import wrap_angle
+from pipeline.dynamics.orbits import (classify_steady_state, poincare_points, power_spectrum,
                              summarize_spectrum)
 
 ENCODER_STEP = 2 * np.pi / 4096      # rad, one count of a 4096-count encoder
@@ -316,7 +316,7 @@ def test_a_settling_multiple_is_reduced_to_the_period():
     """Grouped by 15 or 10, points that settle onto a period-5 orbit form clusters that
     coincide in sets: the period is the smallest divisor with groups as tight (judged on
     the last third); random points have no such divisor but 1."""
-    from pipeline.orbits import _smallest_equivalent_divisor
+    from pipeline.dynamics.orbits import _smallest_equivalent_divisor
 
     rng = np.random.default_rng(0)
     N = 999

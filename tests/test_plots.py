@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from model.errors import RigError
-from pipeline.chaos import zero_one_test
-from pipeline.orbits import power_spectrum
-from pipeline.plots import (plot_k_vs_length, plot_k_vs_step, plot_kc, plot_phase_portrait,
+from pipeline.dynamics.chaos import zero_one_test
+from pipeline.dynamics.orbits import power_spectrum
+from pipeline.dynamics.plots import (plot_k_vs_length, plot_k_vs_step, plot_kc, plot_phase_portrait,
                             plot_pq, plot_spectrum)
 
 

@@ -20,7 +20,7 @@ import pytest
 from typer.testing import CliRunner
 
 from model.errors import RigError
-from pipeline.recording import (
+from pipeline.data.recording import (
     CSV_COLUMNS,
     FORMAT_VERSION,
     AcquisitionStats,
@@ -486,7 +486,7 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from pipeline.recording import AcquisitionStats, EncoderResolution, RecordingMeta, RecordingWriter
+    from pipeline.data.recording import AcquisitionStats, EncoderResolution, RecordingMeta, RecordingWriter
 
     meta = RecordingMeta(source="hardware", sample_rate_hz=3124.0, encoder=EncoderResolution(2000, 2000))
     writer = RecordingWriter(sys.argv[1], meta, counts=True)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from model.params import paper_params
-from pipeline.bifurcation import SweepSettings, sweep, sweep_both
-from pipeline.orbits import classify_steady_state, same_attractor
-from pipeline.steady import settle, steady_orbit
+from pipeline.dynamics.bifurcation import SweepSettings, sweep, sweep_both
+from pipeline.dynamics.orbits import classify_steady_state, same_attractor
+from pipeline.dynamics.steady import settle, steady_orbit
 
 pytestmark = pytest.mark.slow
 P = paper_params()

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.recording import EncoderResolution, Recording, RecordingMeta
-from pipeline.residuals import (binned_mean, crank_harmonics, filter_noise_gain, noise_level,
+from pipeline.data.recording import EncoderResolution, Recording, RecordingMeta
+from pipeline.diagnosis.residuals import (binned_mean, crank_harmonics, filter_noise_gain, noise_level,
                                 run_residuals)
-from pipeline.signals import angle_series
+from pipeline.data.signals import angle_series
 
 
 def _recording(theta, phi, t, encoder=None):

@@ -6,7 +6,7 @@ import pytest
 from scipy import linalg, signal
 
 from model.errors import RigError
-from pipeline.signals import (
+from pipeline.data.signals import (
     AngleSeries,
     angle_series,
     filter_coefficients,

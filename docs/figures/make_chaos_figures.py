@@ -21,8 +21,8 @@ from scipy.integrate import solve_ivp
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.chaos import zero_one_test  # noqa: E402
-from pipeline.plots import plot_k_vs_step  # noqa: E402
+from pipeline.dynamics.chaos import zero_one_test  # noqa: E402
+from pipeline.dynamics.plots import plot_k_vs_step  # noqa: E402
 
 N = 5000
 STEPS = np.geomspace(0.005, 2.0, 18)
@@ -54,7 +54,7 @@ def rig_k_against_step(u0):
     """K against the step for sin(phi) and for phi on the circle; K of the section series."""
     from model.integrate import simulate
     from model.params import paper_params
-    from pipeline.chaos import phi_on_circle
+    from pipeline.dynamics.chaos import phi_on_circle
 
     p = paper_params()
     y = simulate(p, u=u0, t_span=(0.0, RIG_TRANSIENT_S), rate_hz=0).y_final[:4]

@@ -22,11 +22,11 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from model.params import paper_params  # noqa: E402
-from pipeline.bifurcation import SweepSettings, sweep_both  # noqa: E402
-from pipeline.plots import (plot_bifurcation, plot_class_strips,  # noqa: E402
+from pipeline.dynamics.bifurcation import SweepSettings, sweep_both  # noqa: E402
+from pipeline.dynamics.plots import (plot_bifurcation, plot_class_strips,  # noqa: E402
                             plot_orbit_grid)
-from pipeline.steady import steady_orbit  # noqa: E402
-from pipeline.sweepfile import read_sweep, write_sweep, write_table_csv  # noqa: E402
+from pipeline.dynamics.steady import steady_orbit  # noqa: E402
+from pipeline.dynamics.sweepfile import read_sweep, write_sweep, write_table_csv  # noqa: E402
 
 OUT = ROOT / "docs" / "figures"
 # Sect. 4.1 of the paper: the voltage and what Fig. 4 shows there

@@ -1,6 +1,6 @@
 """What the simulation gets wrong, in the angle domain, and how that compares with the noise.
 
-The diagnosis (``pipeline/diagnose.py``) looks at the residuals of phi and
+The diagnosis (``pipeline/diagnosis/diagnose.py``) looks at the residuals of phi and
 omega_f, recording minus simulation, on the crank-angle grid of Eq. 8, in
 three ways that separate the physical effects:
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.recording import Recording
-from pipeline.signals import DEFAULT_T_F_S, AngleSeries, filter_speed
+from pipeline.data.recording import Recording
+from pipeline.data.signals import DEFAULT_T_F_S, AngleSeries, filter_speed
 
 TWO_PI = 2.0 * math.pi
 

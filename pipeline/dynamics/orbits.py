@@ -22,7 +22,7 @@ from scipy import signal, stats
 from scipy.spatial import cKDTree
 
 from model.errors import RigError
-from pipeline.chaos import phi_on_circle, wrap_angle, zero_one_test
+from pipeline.dynamics.chaos import phi_on_circle, wrap_angle, zero_one_test
 
 TWO_PI = 2 * np.pi
 # A spectral peak lies on a harmonic if within this many frequency bins of it:

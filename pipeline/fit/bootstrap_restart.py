@@ -10,7 +10,7 @@ then for k = 1..K:
 3. keep the better: p^_k = p_k if F(p_k, y) < F(p^_{k-1}, y), else p^_{k-1}.
 
 The resample is handed to the objective as multiplicities (how often each run
-was drawn), so ``f(x, m)`` is F_O with weights m (:func:`pipeline.objective.combine`).
+was drawn), so ``f(x, m)`` is F_O with weights m (:func:`pipeline.fit.objective.combine`).
 Everything here is generic: ``f`` works in a scaled space (:class:`ParamSpec`,
 :func:`to_scaled`, :func:`from_scaled`) and knows nothing of the pendulum.
 

@@ -2,7 +2,7 @@
 
 A simulated run and a measured one must be interchangeable downstream (the
 filter, the fit, the chaos tools, the diagnosis all read a
-``pipeline.recording.Recording``), so simulations go through here to become
+``pipeline.data.recording.Recording``), so simulations go through here to become
 recordings: same series, same metadata, and optionally the same encoder
 quantisation as the rig.
 """
@@ -16,7 +16,7 @@ from model.effects import measured_state
 from model.integrate import PAPER_RATE_HZ, SimResult, simulate
 from model.params import Params, params_to_toml
 from model.voltage import VoltageProfile, as_profile
-from pipeline.recording import EncoderResolution, InitialConditions, Recording, RecordingMeta
+from pipeline.data.recording import EncoderResolution, InitialConditions, Recording, RecordingMeta
 
 
 def quantise(angle_rad: np.ndarray, counts_per_rev: int) -> np.ndarray:

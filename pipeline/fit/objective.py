@@ -8,9 +8,9 @@
 with m_i the multiplicity of run i (1 for the data as recorded; a bootstrap
 resample of the runs counts each run as often as it was drawn, 0 to 3 times
 for three runs). The integral is the trapezoid rule on the common angle grid
-of :class:`pipeline.signals.AngleSeries`. theta_fi is the last grid angle the
+of :class:`pipeline.data.signals.AngleSeries`. theta_fi is the last grid angle the
 recording reached: the simulation is put on the recording's grid (``n_points``
-of :func:`pipeline.signals.angle_series`), so a simulation that falls short is
+of :func:`pipeline.data.signals.angle_series`), so a simulation that falls short is
 scored, not rewarded with a shorter integral (see ``docs/signals.md``).
 
 For the paper's first stage (the first 5 s of each run) cut the recordings with
@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 from numba import njit
 
-from pipeline.signals import AngleSeries
+from pipeline.data.signals import AngleSeries
 
 
 @dataclass(frozen=True, eq=False)

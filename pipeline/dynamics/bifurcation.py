@@ -3,7 +3,7 @@
 A sweep steps u0 from one value to the next and continues the state: at each
 step the last state of the previous step is the initial state, a transient is
 discarded, and the section points of the next revolutions give the class, the
-period and K (:mod:`pipeline.steady`, :func:`pipeline.orbits.classify_steady_state`).
+period and K (:mod:`pipeline.dynamics.steady`, :func:`pipeline.dynamics.orbits.classify_steady_state`).
 Sweeping up and down shows hysteresis.
 
 A quasi-static sweep is sequential by nature. To run it on several cores it
@@ -11,7 +11,7 @@ is cut into segments of ``segment_points`` voltages; each segment but the
 first starts ``overlap_points`` steps early, from the initial state, and
 continues quasi-statically through those warm-up steps, which are the last
 voltages of the segment before. Where the two meet, the overlap points must
-lie on the same attractor (:func:`pipeline.orbits.same_attractor`): then the
+lie on the same attractor (:func:`pipeline.dynamics.orbits.same_attractor`): then the
 segment continues the same branch the sequential sweep would. Where they do
 not, both states run ``confirm_s`` longer (one may still be settling); if
 they still differ, two attractors coexist there: the sweep reports it
@@ -40,8 +40,8 @@ import numpy as np
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, Sections, default_workers
 from model.params import NAMES, SYMBOLS, Params, params_from_mapping
-from pipeline.orbits import SteadyState, classify_steady_state, same_attractor
-from pipeline.steady import REVOLUTIONS, SWEEP_TRANSIENT_S, mean_crank_speed, settle
+from pipeline.dynamics.orbits import SteadyState, classify_steady_state, same_attractor
+from pipeline.dynamics.steady import REVOLUTIONS, SWEEP_TRANSIENT_S, mean_crank_speed, settle
 
 # From the paper's state at rest, -9.5 V needs ~1000 s to come within 1e-6 rad
 # of its period-4 orbit (docs/reproduction.md); a neighbouring steady state is

@@ -6,7 +6,7 @@ and then for a given number of crank revolutions (sections only, no samples,
 which is what a bifurcation sweep needs at each step); :func:`steady_orbit`
 adds samples at the rig's rate for the phase portrait and the spectrum (paper
 Fig. 4 and 5); :func:`recording_orbit` does the same for a recording. The
-verdict is :func:`pipeline.orbits.classify_steady_state`, whose K is the 0-1
+verdict is :func:`pipeline.dynamics.orbits.classify_steady_state`, whose K is the 0-1
 test on the section series of phi on the circle (docs/chaos.md).
 """
 from __future__ import annotations
@@ -22,10 +22,10 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections, simulate
 from model.params import Params, write_text_atomic
-from pipeline.chaos import phi_on_circle
-from pipeline.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
+from pipeline.dynamics.chaos import phi_on_circle
+from pipeline.dynamics.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
                              power_spectrum)
-from pipeline.signals import uniform_grid
+from pipeline.data.signals import uniform_grid
 
 TWO_PI = 2.0 * math.pi
 SWEEP_TRANSIENT_S = 300.0    # per step of a quasi-static sweep (issue 3: at least 300 s)
@@ -209,7 +209,7 @@ def steady_orbit(params: Params, u0_V: float, y0=None, *, transient_s: float = O
 
 def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int = 16,
                     source: str = "") -> SteadyOrbit:
-    """Classify the steady state of a recording (``pipeline.recording.Recording``).
+    """Classify the steady state of a recording (``pipeline.data.recording.Recording``).
 
     The first ``transient_s`` s are dropped. Velocities are not recorded: phi_dot
     and theta_dot come from a Savitzky-Golay derivative (cubic, over

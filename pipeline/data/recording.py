@@ -58,7 +58,7 @@ def software_version() -> str:
     try:
         import tomllib
 
-        pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+        pyproject = Path(__file__).resolve().parents[2] / "pyproject.toml"
         return tomllib.loads(pyproject.read_text())["project"]["version"] + "+uninstalled"
     except (OSError, KeyError, ValueError):
         return "unknown"

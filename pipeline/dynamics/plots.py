@@ -16,7 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from model.errors import RigError
-from pipeline.chaos import ZeroOneResult, wrap_angle
+from pipeline.dynamics.chaos import ZeroOneResult, wrap_angle
 
 DPI = 120
 
@@ -95,7 +95,7 @@ def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bo
     """Phase portrait (phi, phi_dot) with the Poincare points on top (paper Fig. 4).
 
     sections: anything with arrays ``phi`` and ``phi_dot`` (e.g.
-    :class:`pipeline.orbits.Sections`), drawn as red dots.  wrap: draw phi on
+    :class:`pipeline.dynamics.orbits.Sections`), drawn as red dots.  wrap: draw phi on
     the circle, (-pi, pi] rad, which a turning-over pendulum needs.
     """
     fig = new_figure()
@@ -110,7 +110,7 @@ def plot_spectrum(path, spectrum, *, f_max_hz: float | None = None, peaks_hz=Non
                   title: str | None = None, force: bool = False) -> Path:
     """Welch power spectral density on a log scale (paper Fig. 5).
 
-    spectrum: :class:`pipeline.orbits.Spectrum`; peaks_hz: frequencies to mark.
+    spectrum: :class:`pipeline.dynamics.orbits.Spectrum`; peaks_hz: frequencies to mark.
     """
     fig = new_figure(6.4, 3.6)
     ax = fig.add_subplot()
@@ -221,7 +221,7 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
 
     sweeps: objects with ``u0_V``, ``K`` (one per voltage), ``section_u0_V``,
     ``section_phi_rad`` (one per section point), ``direction``, ``label`` and
-    ``coexisting`` (items with ``u0_V``), e.g. :class:`pipeline.bifurcation.Sweep`.
+    ``coexisting`` (items with ``u0_V``), e.g. :class:`pipeline.dynamics.bifurcation.Sweep`.
     Black: the section points of phi on the circle against u0; red, on the
     right axis: K of the 0-1 test; grey triangles: K undefined (period 1, the
     section series is constant); ticks on top: a second attractor found at that
@@ -277,7 +277,7 @@ def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = Fa
 
     pmap: an object with ``name``, ``unit``, ``values``, ``u0_V``, ``kinds``
     (rows of class names), ``periods`` and ``K`` (arrays, one row per value),
-    e.g. :class:`pipeline.bifurcation.ParameterMap`.
+    e.g. :class:`pipeline.dynamics.bifurcation.ParameterMap`.
     """
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
@@ -324,7 +324,7 @@ def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols:
     """Several steady states in one figure: phase portraits (paper Fig. 4) or spectra (Fig. 5).
 
     orbits: objects with ``phi_rad``, ``phi_dot_rad_s``, ``sections`` and
-    ``spectrum`` (e.g. :class:`pipeline.steady.SteadyOrbit`); titles: one per orbit.
+    ``spectrum`` (e.g. :class:`pipeline.dynamics.steady.SteadyOrbit`); titles: one per orbit.
     """
     orbits = list(orbits)
     if what not in ("portrait", "spectrum"):

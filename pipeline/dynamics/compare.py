@@ -1,7 +1,7 @@
 """A recording beside its simulation (``rig compare``): residuals where they mean something, statistics where not.
 
 The run is simulated exactly as the fit simulates it (its own voltage
-profile, initial state and time grid, ``pipeline.identify.Run``) and both go
+profile, initial state and time grid, ``pipeline.fit.identify.Run``) and both go
 through the same signal code. Compared:
 
 - phi and omega_f against theta with their residuals, and F_O of this run
@@ -35,12 +35,12 @@ from scipy import signal, stats
 from model.errors import RigError
 from model.integrate import simulate_batch
 from model.params import Params, write_text_atomic
-from pipeline.chaos import subsample, wrap_angle, zero_one_test
-from pipeline.fit_config import FitConfig
-from pipeline.objective import run_integral
-from pipeline.orbits import Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum
-from pipeline.signals import AngleSeries, angle_series, uniform_grid
-from pipeline.identify import Run
+from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
+from pipeline.fit.config import FitConfig
+from pipeline.fit.objective import run_integral
+from pipeline.dynamics.orbits import Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum
+from pipeline.data.signals import AngleSeries, angle_series, uniform_grid
+from pipeline.fit.identify import Run
 
 PHI_DOT_WINDOW_S = 0.021
 """s. phi_dot of phase portraits and sections: the Savitzky-Golay derivative (cubic, this window) of phi,
@@ -68,7 +68,7 @@ class Side:
     sections: Sections            # Poincare points after the transient
     K: float                      # 0-1 test of sin(phi) after the transient, sampled every K_STEP_PERIODS crank periods
     K_warnings: tuple[str, ...]
-    spectrum: object              # pipeline.orbits.Spectrum of sin(phi) after the transient
+    spectrum: object              # pipeline.dynamics.orbits.Spectrum of sin(phi) after the transient
     mean_crank_speed_rad_s: float  # after the transient
     steady: SteadyState | None    # the classifier's verdict on the sections (None: too few points)
 
@@ -282,8 +282,8 @@ def _json_default(o):
 
 def plot_comparison(result: Comparison, directory, *, force: bool = False) -> list[Path]:
     """The comparison's figures in ``directory``: residuals, phase portraits, spectra, section points."""
-    from pipeline.fit_plots import plot_fit, plot_section_points, plot_spectra
-    from pipeline.plots import plot_phase_portrait
+    from pipeline.fit.plots import plot_fit, plot_section_points, plot_spectra
+    from pipeline.dynamics.plots import plot_phase_portrait
 
     d = Path(directory)
     if not d.is_dir():

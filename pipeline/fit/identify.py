@@ -8,7 +8,7 @@ a measure of how well each parameter is known:
   and its angle-domain series (filtered and resampled once);
 - :class:`Objective`: F_O of Eq. 8 over the runs as a function of the scaled
   parameter vector and the bootstrap multiplicities, the callable that
-  :func:`pipeline.bootstrap_restart.bootstrap_restart` minimises. Each run is
+  :func:`pipeline.fit.bootstrap_restart.bootstrap_restart` minimises. Each run is
   simulated with its own profile and initial state, on its own time grid,
   through the same signal code as the recording; the runs are simulated in
   parallel; per-run integrals are cached, so a resample with repeated runs or
@@ -41,12 +41,12 @@ from model.errors import RigError
 from model.integrate import simulate_batch
 from model.params import Params, params_to_toml
 from model.voltage import VoltageProfile
-from pipeline.bootstrap_restart import (Progress, RestartResult, bootstrap_restart, from_scaled, scaled_bounds,
+from pipeline.fit.bootstrap_restart import (Progress, RestartResult, bootstrap_restart, from_scaled, scaled_bounds,
                                         to_scaled)
-from pipeline.fit_config import FitConfig, Stage, param_value, with_values
-from pipeline.objective import combine, run_integral
-from pipeline.recording import Recording, read_recording
-from pipeline.signals import AngleSeries, angle_series
+from pipeline.fit.config import FitConfig, Stage, param_value, with_values
+from pipeline.fit.objective import combine, run_integral
+from pipeline.data.recording import Recording, read_recording
+from pipeline.data.signals import AngleSeries, angle_series
 
 # ---------------------------------------------------------------------------
 # runs: a recording and what its simulation needs
@@ -275,7 +275,7 @@ class Objective:
     """F_O(x, m) of Eq. 8 over the runs, for one stage of the fit.
 
     x is the scaled parameter vector of ``config.specs(init)`` (see
-    pipeline.bootstrap_restart); m the multiplicity of each run (1 each for
+    pipeline.fit.bootstrap_restart); m the multiplicity of each run (1 each for
     the full data). Only runs with m > 0 are simulated, per-run integrals
     I_i(x) are cached, the runs missing from the cache are simulated together
     on all cores (one after another for runs shorter than PARALLEL_MIN_S, unless
@@ -959,7 +959,7 @@ def fit_series(runs: Sequence[Run], params: Params, config: FitConfig) -> list[t
 def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, force: bool = False) -> list[Path]:
     """Fig. 2 (fit.png), Fig. 3 (restarts.png) and the numbers (identify.json) in ``directory``."""
     from model.params import write_text_atomic
-    from pipeline.fit_plots import plot_fit, plot_restart_history
+    from pipeline.fit.plots import plot_fit, plot_restart_history
 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)

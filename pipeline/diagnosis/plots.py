@@ -1,4 +1,4 @@
-"""Figures of the model diagnosis (``pipeline.diagnose``), as PNG.
+"""Figures of the model diagnosis (``pipeline.diagnosis.diagnose``), as PNG.
 
 - :func:`plot_residuals`: phi and omega_f residuals of the refitted paper model
   against the crank revolution, with the measurement's noise band;
@@ -9,7 +9,7 @@
   the last revolutions of each run, with both residuals;
 - :func:`plot_leftovers`: what each model still gets wrong against the noise.
 
-Saved through ``pipeline.plots.save_figure`` (temporary file, rename; no
+Saved through ``pipeline.dynamics.plots.save_figure`` (temporary file, rename; no
 overwrite without ``force``).
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.plots import new_figure, save_figure
+from pipeline.dynamics.plots import new_figure, save_figure
 
 TWO_PI = 2.0 * math.pi
 BASE_COLOR = "tab:red"

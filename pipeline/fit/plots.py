@@ -6,9 +6,9 @@
   k for each stage;
 - :func:`plot_spectra` and :func:`plot_section_points`: a recording and its
   simulation on the same axes (``rig compare``); phase portraits use
-  :func:`pipeline.plots.plot_phase_portrait`.
+  :func:`pipeline.dynamics.plots.plot_phase_portrait`.
 
-Drawn on matplotlib's Agg canvas and saved through ``pipeline.plots``'s
+Drawn on matplotlib's Agg canvas and saved through ``pipeline.dynamics.plots``'s
 atomic writer (temporary file, rename; no overwrite without ``force``).
 """
 from __future__ import annotations
@@ -19,9 +19,9 @@ from typing import Sequence
 import numpy as np
 from matplotlib.ticker import MaxNLocator
 
-from pipeline.chaos import wrap_angle
-from pipeline.plots import new_figure, save_figure
-from pipeline.signals import AngleSeries
+from pipeline.dynamics.chaos import wrap_angle
+from pipeline.dynamics.plots import new_figure, save_figure
+from pipeline.data.signals import AngleSeries
 
 SIM_COLOR = "tab:red"     # the paper's Fig. 2: simulation red, experiment green
 EXP_COLOR = "tab:green"
@@ -89,7 +89,7 @@ def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.nda
 
 def plot_spectra(path, spectra: dict, *, f_max_hz: float = 10.0, title: str | None = None,
                  force: bool = False) -> Path:
-    """Welch spectra (pipeline.orbits.Spectrum) of several series on one log axis; labels are the keys."""
+    """Welch spectra (pipeline.dynamics.orbits.Spectrum) of several series on one log axis; labels are the keys."""
     fig = new_figure(6.4, 3.6)
     ax = fig.add_subplot()
     colors = {"recording": EXP_COLOR, "simulation": SIM_COLOR}

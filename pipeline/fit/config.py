@@ -12,7 +12,7 @@ catalogue's bounds and scale.
 Each fitted parameter has bounds (in its own SI unit) and a scale: ``log`` for
 positive quantities (the fit moves ln(p / p_init), a relative change),
 ``linear`` for signed ones (it moves (p - p_init) / typical). The scaled space
-itself is :class:`pipeline.bootstrap_restart.ParamSpec`.
+itself is :class:`pipeline.fit.bootstrap_restart.ParamSpec`.
 """
 from __future__ import annotations
 
@@ -25,13 +25,13 @@ from typing import Mapping, Sequence
 from model.effects import effect_by_name
 from model.errors import RigError
 from model.params import NAMES, SYMBOLS, Params
-from pipeline.bootstrap_restart import ParamSpec, RestartSettings
+from pipeline.fit.bootstrap_restart import ParamSpec, RestartSettings
 
 EFFECT_PREFIX = "effects."
 PAPER_HELD = ("m_b", "m_s", "m", "a", "b", "eps_O", "g")
 """Symbols the paper measured or assumed and held during its fit (Sect. 3); T_f is held too (an objective setting)."""
 
-PAPER_FIT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "fit.toml"
+PAPER_FIT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "fit.toml"
 
 
 # ---------------------------------------------------------------------------

@@ -18,10 +18,10 @@ import numpy as np
 from model.errors import RigError
 from model.integrate import Sections
 from model.params import params_from_mapping, params_to_toml
-from pipeline.bifurcation import (Coexistence, Join, ParameterMap, Sweep, SweepPoint,
+from pipeline.dynamics.bifurcation import (Coexistence, Join, ParameterMap, Sweep, SweepPoint,
                                   SweepSettings, params_mapping)
-from pipeline.orbits import SteadyState
-from pipeline.recording import software_version, utc_now
+from pipeline.dynamics.orbits import SteadyState
+from pipeline.data.recording import software_version, utc_now
 
 FORMAT = "pendulum-rig sweep"
 FORMAT_VERSION = "1.0"

@@ -5,7 +5,7 @@ Given recorded runs and a start parameter set, :func:`diagnose`
 1. **refits the paper's model** on the runs (a least-squares fit of F_O from
    the start values), so that a parameter that is merely off is never taken
    for a missing effect;
-2. **shows the residuals** (``pipeline.residuals``): phi and omega_f against
+2. **shows the residuals** (``pipeline.diagnosis.residuals``): phi and omega_f against
    the crank angle, their means over the crank phase and over phi, their
    crank-harmonic spectra, and their size against the measurement noise
    estimated from the recordings themselves;
@@ -46,10 +46,10 @@ from model.effects import CATALOGUE, effect_by_name
 from model.errors import RigError
 from model.params import Params, paper_params
 from model.signatures import Motion, residual, signature
-from pipeline.fit_config import EFFECT_PREFIX, FitConfig, param_value, with_values
-from pipeline.identify import Objective, Run, integrated_autocorrelation
-from pipeline.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
-from pipeline.signals import AngleSeries, angle_series
+from pipeline.fit.config import EFFECT_PREFIX, FitConfig, param_value, with_values
+from pipeline.fit.identify import Objective, Run, integrated_autocorrelation
+from pipeline.diagnosis.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
+from pipeline.data.signals import AngleSeries, angle_series
 
 TWO_PI = 2.0 * math.pi
 
@@ -222,11 +222,11 @@ def fit_model(runs: Sequence[Run], config: FitConfig, start: Params, iterations:
     vectors on all cores, at the fit's integration tolerance (smooth enough:
     nearby parameter sets take nearly the same steps). The standard errors
     come from the last Jacobian with the residual's autocorrelation along
-    each run taken into account (``pipeline.identify.residual_covariance``).
+    each run taken into account (``pipeline.fit.identify.residual_covariance``).
     """
     from scipy.optimize import least_squares
 
-    from pipeline.identify import residual_covariance
+    from pipeline.fit.identify import residual_covariance
 
     t0 = time.perf_counter()
     cfg = config.with_effect(effect) if effect is not None else config
@@ -860,8 +860,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
 
 
 def _chaos(run: Run, config: FitConfig, base: Params, ext: Params) -> dict:
-    """The 0-1 test K of the recording and of both models' simulations of it (pipeline.compare's rule)."""
-    from pipeline.compare import compare
+    """The 0-1 test K of the recording and of both models' simulations of it (pipeline.dynamics.compare's rule)."""
+    from pipeline.dynamics.compare import compare
 
     duration = run.end_s - run.t0_s
     transient = min(20.0, 0.3 * duration)
@@ -941,7 +941,7 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     import json
 
     from model.params import save_params, write_text_atomic
-    from pipeline import diagnosis_plots as dp
+    from pipeline.diagnosis import plots as dp
 
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
