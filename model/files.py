@@ -1,0 +1,198 @@
+"""Files: the one place for atomic writes, refusing to overwrite, and reading TOML into checked tables.
+
+Every layer writes its outputs through :func:`atomic_path` (or
+:func:`write_text` / :func:`write_bytes`), so a reader never sees a half
+file and an existing file is never replaced without ``force`` (``--force`` on
+the command line). Every TOML input (parameter sets, profiles, the fit and rig
+configurations) is read by :func:`read_toml` and checked through
+:class:`Table`, so a bad value is reported the same way everywhere: the file,
+the dotted key, what is wrong.
+
+It lives in ``model`` because ``model`` is the bottom of the house: every
+package may import it, and it imports nothing of ours but the error type.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence
+
+from model.errors import RigError
+
+__all__ = ["refuse_existing", "atomic_path", "write_text", "write_bytes", "read_toml", "parse_toml", "Table",
+           "POSITIVE", "FINITE", "NON_NEGATIVE"]
+
+EXISTS = "exists; pass --force to overwrite"
+
+
+def refuse_existing(path, force: bool = False, what: str = "") -> Path:
+    """Check that ``path`` may be written: RigError if it is a directory, or exists and not ``force``.
+
+    ``what`` (e.g. ``"a raw log of an earlier run "``) is put before the reason.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise RigError(f"{what}is a directory; give a file name", path=path)
+    if path.exists() and not force:
+        raise RigError(f"{what}{EXISTS}", path=path)
+    return path
+
+
+def _publish(tmp: Path, path: Path, force: bool) -> None:
+    """Move a finished temporary file into place, atomically, never over a file unless ``force``."""
+    if force:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path)  # fails if path appeared meanwhile: no window between check and rename
+    except FileExistsError:
+        raise RigError(EXISTS, path=path) from None
+    except OSError:  # file systems without hard links
+        refuse_existing(path, force)
+        os.rename(tmp, path)
+        return
+    os.unlink(tmp)
+
+
+@contextmanager
+def atomic_path(path, force: bool = False, *, mkdir: bool = True) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write to; on success it becomes ``path``, on failure it is removed.
+
+    Refuses before anything is written if ``path`` exists (unless ``force``) or
+    is a directory. ``mkdir``: create missing parent directories, else refuse
+    with "directory does not exist".
+    """
+    path = refuse_existing(path, force)
+    if not path.parent.is_dir():
+        if not mkdir:
+            raise RigError("directory does not exist", path=path.parent)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RigError(f"cannot create the directory: {exc.strerror or exc}", path=path.parent) from None
+    try:
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise RigError(f"cannot write here: {exc.strerror or exc}", path=path) from None
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        _publish(tmp, path, force)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text(path, text: str, force: bool = False) -> Path:
+    """Write text (UTF-8) atomically; refuses an existing file unless ``force``."""
+    with atomic_path(path, force) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+def write_bytes(path, data: bytes, force: bool = False) -> Path:
+    """Write bytes atomically; refuses an existing file unless ``force``."""
+    with atomic_path(path, force) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def parse_toml(text: str, source=None) -> dict:
+    """Parse TOML text; RigError naming ``source`` if it is not valid TOML."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError(f"not valid TOML: {exc}", path=source) from None
+
+
+def read_toml(path) -> dict:
+    """Read a TOML file; RigError if it is missing, not a file, not UTF-8 or not valid TOML."""
+    try:
+        raw = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise RigError("no such file", path=path) from None
+    except IsADirectoryError:
+        raise RigError("is a directory, not a TOML file", path=path) from None
+    except OSError as exc:
+        raise RigError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RigError(f"not a text file in UTF-8 (byte {exc.start}); is it TOML?", path=path) from None
+    return parse_toml(text, path)
+
+
+Check = tuple[Callable[[Any], bool], str]
+POSITIVE: Check = (lambda v: v > 0 and math.isfinite(v), "must be > 0")
+NON_NEGATIVE: Check = (lambda v: v >= 0 and math.isfinite(v), "must be >= 0")
+FINITE: Check = (math.isfinite, "must be finite")
+_KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false", list: "a list",
+               dict: "a table"}
+
+
+class Table:
+    """One TOML table and its dotted name, handing out checked values.
+
+    Every error names the file and the dotted key (``supply.u_min_V``)::
+
+        root = Table(read_toml(path), path=path)
+        s = root.table("supply", ("port", "u_min_V"))
+        u_min = s.get("u_min_V", float, check=FINITE)
+    """
+
+    def __init__(self, data: dict, name: str = "", path=None):
+        self.data, self.name, self.path = data, name, path
+
+    def field(self, key: str) -> str:
+        """The dotted name of ``key`` in this table."""
+        return f"{self.name}.{key}" if self.name else key
+
+    def error(self, key: str, reason: str) -> RigError:
+        """A RigError about ``key`` of this table."""
+        return RigError(reason, path=self.path, field=self.field(key))
+
+    def keys(self) -> list[str]:
+        return list(self.data)
+
+    def __contains__(self, key: str) -> bool:
+        return key in self.data
+
+    def only(self, keys: Sequence[str], what: str = "key") -> "Table":
+        """Refuse any key not in ``keys`` (a typo is caught first); returns self."""
+        unknown = sorted(set(self.data) - set(keys))
+        if unknown:
+            raise self.error(unknown[0], f"unknown {what} (a typo? the {what}s are {', '.join(keys)})")
+        return self
+
+    def table(self, key: str, keys: Sequence[str] | None = None, *, required: bool = True) -> "Table":
+        """The sub-table ``key``, which may hold only ``keys`` (None: any).
+
+        Not ``required``: an absent table is an empty one.
+        """
+        value = self.data.get(key)
+        if value is None and not required:
+            value = {}
+        if not isinstance(value, dict):
+            raise self.error(key, "missing table" if value is None else "must be a table")
+        sub = Table(value, self.field(key), self.path)
+        return sub if keys is None else sub.only(keys)
+
+    def get(self, key: str, kind: type, default=None, *, check: Check | None = None):
+        """The value of ``key``, of type ``kind`` (an integer is accepted as a float); ``default`` None: required."""
+        if key not in self.data:
+            if default is None:
+                raise self.error(key, "missing")
+            return default
+        value = self.data[key]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            raise self.error(key, f"must be {_KIND_NAMES.get(kind, kind.__name__)}, got {value!r}")
+        if check is not None and not check[0](value):
+            raise self.error(key, f"{check[1]}, got {value!r}")
+        return value
