@@ -92,7 +92,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=15.0, help="length of each part, s (real time)")
     ap.add_argument("--rate", type=float, default=3124.0, help="sample rate, Hz")
     args = ap.parse_args()
-    cfg = load_rig_config(REPO / "configs" / "rig.toml")
+    cfg = load_rig_config(REPO / "rig" / "rig.toml")
     if args.rate > 3950:
         cfg = replace(cfg, encoder=replace(cfg.encoder, baud=2_000_000))
 

@@ -174,7 +174,7 @@ def segment(t, knot_t, knot_u, before):
 
 
 def load_profile(path) -> VoltageProfile:
-    """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see configs/)."""
+    """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see examples/profiles/)."""
     import tomllib
     from pathlib import Path
 

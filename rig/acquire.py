@@ -32,7 +32,8 @@ import numpy as np
 from model.errors import RigError
 from model.voltage import VoltageProfile
 from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
-                                RecordingMeta, RecordingWriter, software_version, utc_now, write_recording)
+                                RecordingMeta, RecordingWriter, library_versions, software_version, utc_now,
+                                write_recording)
 from rig.config import EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
 from rig.devices import DeviceError, Disconnected, EncoderDevice, EncoderInfo, Supply
 from rig.protocol import Counts, FrameParser, Frames
@@ -194,7 +195,8 @@ def _meta(h: dict, status: str, first_ticks, initial, stats: AcquisitionStats, p
                          voltage_profile=profile_text, initial=initial,
                          encoder=EncoderResolution(*h["counts_per_rev"]), params=h["params"], config=h["config"],
                          devices=_devices_toml(h, first_ticks), stats=stats,
-                         software_version=h["software_version"], created_utc=h["created_utc"])
+                         software_version=h["software_version"],
+                         library_versions=h.get("library_versions", ""), created_utc=h["created_utc"])
 
 
 # ------------------------------------------------------------------ device time
@@ -379,7 +381,7 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
         raise
     header = {
         "format": RAWLOG_FORMAT, "version": 1, "created_utc": utc_now(), "software_version": software_version(),
-        "source": source, "params": params_toml, "config": cfg.to_toml() + "\n" + _run_toml(plan, out, notes_toml),
+        "library_versions": library_versions(), "source": source, "params": params_toml, "config": cfg.to_toml() + "\n" + _run_toml(plan, out, notes_toml),
         "encoder_identity": enc.info.identity, "protocol_version": list(enc.info.version),
         "counts_per_rev": list(enc.info.counts_per_rev), "tick_hz": enc.info.tick_hz, "rate_hz": enc.info.rate_hz,
         "supply_identity": supply.identity, "initial_window_s": INITIAL_WINDOW_S,

@@ -72,7 +72,7 @@ def load_params_option(path: Path | None):
     return paper_params() if path is None else load_params(path)
 
 
-PARAMS_HELP = "Parameter set (TOML, see configs/params/paper.toml); default: the paper's."
+PARAMS_HELP = "Parameter set (TOML, the layout of model/paper.toml); default: the paper's."
 
 
 @app.command("simulate")
@@ -167,9 +167,9 @@ def _stderr_line(text: str) -> None:
 def acquire_cmd(
     out: Path = typer.Option(..., "--out", help="HDF5 recording to write; its raw log goes beside it (OUT.raw)."),
     config: Optional[Path] = typer.Option(None, "--config", help="Rig config: ports, encoders, limits "
-                                          "(default: configs/rig.toml here, else the shipped one)."),
+                                          "(default: the shipped template)."),
     voltage: float = typer.Option(-9.0, "--voltage", help="Step voltage in V (ignored with --profile)."),
-    profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (configs/profiles/)."),
+    profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (examples/profiles/)."),
     duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing recording and raw log."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Check config, profile and devices; switch nothing on."),
@@ -192,8 +192,9 @@ def acquire_cmd(
     if not sim and (params is not None or reveal_params or speed != 1.0):
         raise RigError("--params, --speed and --reveal-params apply only with --sim", field="--sim")
     if config is None:
-        here = Path("configs") / "rig.toml"
-        config = here if here.exists() else Path(__file__).resolve().parents[1] / "configs" / "rig.toml"
+        from rig.config_lookup import TEMPLATE
+
+        config = TEMPLATE
     cfg = load_rig_config(config)
     u = load_profile(profile) if profile is not None else VoltageProfile.step(voltage)
     p = load_params_option(params) if sim else None
@@ -276,7 +277,7 @@ def replay_cmd(
     _serve(rig, f"replaying {rig.n_samples} samples at {rig.rate_hz:g} Hz x {speed:g} after START")
 
 
-FIT_HELP = "Fit config (TOML, see configs/fit.toml); default: the paper's choice."
+FIT_HELP = "Fit config (TOML, the layout of pipeline/fit/fit.toml); default: the paper's choice."
 
 
 def _fit_config_option(path: Path | None, seed: int | None = None):
@@ -294,7 +295,7 @@ def _duration(seconds: float) -> str:
 @user_errors
 def identify_cmd(
     runs: list[Path] = typer.Argument(..., help="Recordings (HDF5) to fit, e.g. the paper's three step runs."),
-    out: Path = typer.Option(..., "--out", help="Fitted parameter set to write (TOML, the keys of configs/params/paper.toml)."),
+    out: Path = typer.Option(..., "--out", help="Fitted parameter set to write (TOML, the keys of model/paper.toml)."),
     init: Path = typer.Option(None, "--init", help="Start parameter set (TOML); default: the paper's values."),
     fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
     seed: int = typer.Option(None, "--seed", help="Seed of the bootstrap resamples (overrides the fit config)."),
@@ -672,7 +673,7 @@ def bifurcation_cmd(
 @user_errors
 def map_cmd(
     out: Path = typer.Option(..., "--out", help="Directory for map.h5, map.csv and map.png."),
-    param: str = typer.Option(..., "--param", help="Second parameter (a name of configs/params/paper.toml, e.g. r or M_B)."),
+    param: str = typer.Option(..., "--param", help="Second parameter (a name of model/paper.toml, e.g. r or M_B)."),
     values: str = typer.Option(..., "--values", help="Its values, comma-separated, in its SI unit."),
     u0_min: float = typer.Option(-12.0, "--u0-min", help="Low end of the u0 range, V."),
     u0_max: float = typer.Option(-8.0, "--u0-max", help="High end of the u0 range, V."),

@@ -1,4 +1,4 @@
-"""The rig configuration, ``configs/rig.toml``: ports, encoders, supply limits, run safety.
+"""The rig configuration (template: ``rig/rig.toml``): ports, encoders, supply limits, run safety.
 
 One frozen dataclass per TOML table. ``load_rig_config`` checks every key (type,
 range, unknown keys, the link budget of the encoder's baud rate, limits that fit the
@@ -130,7 +130,7 @@ class AcquisitionConfig:
 
 @dataclass(frozen=True)
 class RigConfig:
-    """Everything in configs/rig.toml."""
+    """Everything in a rig configuration file (template: rig/rig.toml)."""
 
     encoder: EncoderConfig
     supply: SupplyConfig

@@ -58,8 +58,10 @@ class DemoResult:
 
 
 def shipped_rig_config() -> Path:
-    """configs/rig.toml of this installation."""
-    return Path(__file__).resolve().parents[1] / "configs" / "rig.toml"
+    """The rig config template shipped with this installation (rig/rig.toml, package data)."""
+    from rig.config_lookup import TEMPLATE
+
+    return TEMPLATE
 
 
 def run_demo(out, *, effect: str | None = None, seed: int | None = None, duration_s: float = 20.0,

@@ -550,7 +550,7 @@ def sim_rig_from_files(params_path=None, config_path=None, *, speed: float = 1.0
     """The simulated rig running the model, ready to start.
 
     params_path: a parameter TOML (model.params; None: the paper's parameters).
-    config_path: a rig config (configs/rig.toml) whose encoder resolutions, sample
+    config_path: a rig config (template: rig/rig.toml) whose encoder resolutions, sample
     rate, baud rate and supply polarity the simulated devices take; None: defaults
     that match the shipped config.
     """

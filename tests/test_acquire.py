@@ -37,7 +37,7 @@ from rig.replay import ReplayRig
 from rig.simdevice import Faults, ModelPlant, SimRig
 
 REPO = Path(__file__).resolve().parents[1]
-BASE = load_rig_config(REPO / "configs" / "rig.toml")
+BASE = load_rig_config(REPO / "rig" / "rig.toml")
 AXIS = BASE.encoder.theta
 RATE = BASE.encoder.rate_hz
 SERIES = ("time_s", "theta_rad", "phi_rad", "voltage_V", "theta_counts", "phi_counts")

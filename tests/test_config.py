@@ -1,4 +1,4 @@
-"""configs/rig.toml: loading, checks that name the file and the key, counts to radians."""
+"""rig/rig.toml (the shipped template): loading, checks that name the file and the key, counts to radians."""
 from __future__ import annotations
 
 import math
@@ -11,11 +11,11 @@ from model.errors import RigError
 from rig.config import EncoderAxis, load_rig_config
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = (REPO / "configs" / "rig.toml").read_text()
+SHIPPED = (REPO / "rig" / "rig.toml").read_text()
 
 
 def test_the_shipped_config_loads():
-    cfg = load_rig_config(REPO / "configs" / "rig.toml")
+    cfg = load_rig_config(REPO / "rig" / "rig.toml")
     assert cfg.encoder.rate_hz == 3124.0 and cfg.encoder.baud == 921600
     assert cfg.encoder.theta.counts_per_rev > 0 and cfg.supply.u_min_V <= 0 <= cfg.supply.u_max_V
     assert cfg.to_dict()["supply"]["polarity"] in ("bipolar", "positive", "negative")

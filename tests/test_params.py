@@ -18,10 +18,10 @@ def test_paper_file_holds_the_papers_values_with_units():
     printed = dict(m_b=0.057, m_s=0.777, m=0.226, a=0.080, b=0.300, eps_O=1e3, g=9.81, K_M=3.066e-2,
                    C_O=3.003e-2, M_O=1.937e-2, I_O=5.252e-3, I_b=2.373e-6, b1=8.801e-2, c_s=2.171e-1,
                    T_S=6.583e-1, I=1.426e-3, r=5.417e-2, c_B=2.486e-4, M_B=2.162e-3, eps_s=27.68, eps_B=3.193)
-    p = load_params(ROOT / "configs/params/paper.toml")
+    p = load_params(ROOT / "model/paper.toml")
     assert p.values() == printed
     assert p == paper_params()
-    text = (ROOT / "configs/params/paper.toml").read_text()
+    text = (ROOT / "model/paper.toml").read_text()
     for name in NAMES:
         line = next(ln for ln in text.splitlines() if ln.split("=")[0].strip() == name)
         assert f"# {SYMBOLS[name].unit}" in line, f"{name} has no unit in paper.toml"

@@ -74,12 +74,12 @@ def test_streamed_angles_match_a_direct_simulation_to_the_encoder_resolution():
 
 
 def test_rig_sim_device_command():
-    cmd = [sys.executable, "-m", "rig.cli", "sim-device", "--speed", "1", "--config", str(REPO / "configs" / "rig.toml")]
+    cmd = [sys.executable, "-m", "rig.cli", "sim-device", "--speed", "1", "--config", str(REPO / "rig" / "rig.toml")]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         enc_line, sup_line = proc.stdout.readline(), proc.stdout.readline()
         assert enc_line.startswith("encoder: /dev/") and sup_line.startswith("supply:  /dev/")
-        cfg = load_rig_config(REPO / "configs" / "rig.toml")
+        cfg = load_rig_config(REPO / "rig" / "rig.toml")
         with EncoderDevice(replace(cfg.encoder, port=enc_line.split()[1])) as enc:
             assert enc.info.rate_hz == cfg.encoder.rate_hz
             enc.start()

@@ -64,6 +64,23 @@ def software_version() -> str:
         return "unknown"
 
 
+LIBRARIES = ("numpy", "scipy", "numba", "h5py")
+"""The libraries whose versions can change the numbers in a recording or a result."""
+
+
+def library_versions() -> str:
+    """The installed versions of :data:`LIBRARIES`, e.g. ``"numpy 1.26.4, scipy 1.11.4, numba 0.59.1, h5py 3.10.0"``."""
+    from importlib import metadata
+
+    def version(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return ", ".join(f"{name} {version(name)}" for name in LIBRARIES)
+
+
 def utc_now() -> str:
     """The current time as ISO 8601 in UTC, to the second."""
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -146,6 +163,7 @@ class RecordingMeta:
     devices: str = ""
     stats: AcquisitionStats | None = None
     software_version: str = field(default_factory=software_version)
+    library_versions: str = field(default_factory=library_versions)  # "" in files written before it was recorded
     created_utc: str = field(default_factory=utc_now)
     format_version: str = FORMAT_VERSION
 
@@ -156,7 +174,7 @@ class RecordingMeta:
         _require(_is_real(rate) and math.isfinite(rate) and rate > 0,
                  f"must be a positive number of Hz, got {rate!r}", "sample_rate_hz")
         object.__setattr__(self, "sample_rate_hz", float(rate))
-        for name in ("voltage_profile", "params", "config", "devices", "software_version"):
+        for name in ("voltage_profile", "params", "config", "devices", "software_version", "library_versions"):
             _require(isinstance(getattr(self, name), str), "must be text", name)
         for name, kind in (("initial", InitialConditions), ("encoder", EncoderResolution),
                            ("stats", AcquisitionStats)):
@@ -278,7 +296,8 @@ def _with_path(exc: RigError, path) -> RigError:
 # Root attributes hold the metadata, root datasets the series; see docs/format.md.
 
 _TEXT_ATTRS = ("source", "status", "voltage_profile", "params", "config", "devices",
-               "software_version", "created_utc", "format_version")
+               "software_version", "library_versions", "created_utc", "format_version")
+_OPTIONAL_TEXT_ATTRS = ("library_versions",)  # added within format 1.0: absent from older files
 _INITIAL_ATTRS = {"theta_rad": "initial_theta_rad", "phi_rad": "initial_phi_rad",
                   "theta_dot_rad_s": "initial_theta_dot_rad_s", "phi_dot_rad_s": "initial_phi_dot_rad_s"}
 _ENCODER_ATTRS = {"theta_counts_per_rev": "theta_counts_per_rev", "phi_counts_per_rev": "phi_counts_per_rev"}
@@ -306,7 +325,9 @@ def _read_meta(f: h5py.File) -> RecordingMeta:
     _require(isinstance(tag, str) and tag == FORMAT,
              f"not a pendulum-rig recording (root attribute 'format' is {tag!r}, expected {FORMAT!r})", "format")
     _format_major(_attr(attrs, "format_version", str))
-    text = {name: _attr(attrs, name, str) for name in _TEXT_ATTRS}
+    text = {name: _attr(attrs, name, str) for name in _TEXT_ATTRS
+            if name in attrs or name not in _OPTIONAL_TEXT_ATTRS}
+    text.setdefault("library_versions", "")
     return RecordingMeta(
         sample_rate_hz=_attr(attrs, "sample_rate_hz", float),
         initial=_attr_group(attrs, _INITIAL_ATTRS, float, InitialConditions),

@@ -21,7 +21,7 @@ from model.params import params_from_mapping, params_to_toml
 from pipeline.dynamics.bifurcation import (Coexistence, Join, ParameterMap, Sweep, SweepPoint,
                                   SweepSettings, params_mapping)
 from pipeline.dynamics.orbits import SteadyState
-from pipeline.data.recording import software_version, utc_now
+from pipeline.data.recording import library_versions, software_version, utc_now
 
 FORMAT = "pendulum-rig sweep"
 FORMAT_VERSION = "1.0"
@@ -53,6 +53,7 @@ def _root_attrs(f, kind):
     f.attrs["format_version"] = FORMAT_VERSION
     f.attrs["kind"] = kind
     f.attrs["software_version"] = software_version()
+    f.attrs["library_versions"] = library_versions()
     f.attrs["created_utc"] = utc_now()
 
 

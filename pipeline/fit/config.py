@@ -1,4 +1,4 @@
-"""What an identification fits and how: the fit config (``configs/fit.toml``) and parameter names.
+"""What an identification fits and how: the fit config (``pipeline/fit/fit.toml``) and parameter names.
 
 A fitted quantity is named either by a symbol of the paper (``K_M``, see
 ``model.params.SYMBOLS``) or by an effect's parameter,
@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
+from importlib.resources import files
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -31,7 +32,8 @@ EFFECT_PREFIX = "effects."
 PAPER_HELD = ("m_b", "m_s", "m", "a", "b", "eps_O", "g")
 """Symbols the paper measured or assumed and held during its fit (Sect. 3); T_f is held too (an objective setting)."""
 
-PAPER_FIT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "fit.toml"
+PAPER_FIT_CONFIG = Path(str(files("pipeline.fit").joinpath("fit.toml")))
+"""The paper's fit config, shipped as package data beside this module (pyproject.toml, package-data)."""
 
 
 # ---------------------------------------------------------------------------
@@ -199,7 +201,7 @@ class FitConfig:
 
 
 def paper_fit_config() -> FitConfig:
-    """The paper's choice (``configs/fit.toml``): 14 fitted, 7 held, two stages, 800/200 iterations, K = 20."""
+    """The paper's choice (``pipeline/fit/fit.toml``): 14 fitted, 7 held, two stages, 800/200 iterations, K = 20."""
     return load_fit_config(PAPER_FIT_CONFIG)
 
 
@@ -218,7 +220,7 @@ def load_fit_config(path) -> FitConfig:
 
 
 def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
-    """A FitConfig from a parsed TOML mapping (see configs/fit.toml for the layout)."""
+    """A FitConfig from a parsed TOML mapping (see pipeline/fit/fit.toml for the layout)."""
     src = "" if path is None else str(path)
 
     def bad(key, reason):
