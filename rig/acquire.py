@@ -693,7 +693,7 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
     notes = toml_tables([("run.sim", {"speed": float(speed),
                                       "params": "recorded in the params attribute" if reveal_params else
                                       "hidden (see the ground-truth file of the run)",
-                                      "faults": _faults_text(faults)})])
+                                      "faults": _faults_text(faults)})]) + acquire_kw.pop("notes_toml", "")
     with simulated_rig(cfg, params, speed=speed, faults=faults) as (sim, sim_cfg):
         result = acquire(sim_cfg, profile, duration_s, out, force=force, source="simulated",
                          params_toml=params_toml if reveal_params else "", notes_toml=notes, **acquire_kw)

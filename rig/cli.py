@@ -167,7 +167,8 @@ def _stderr_line(text: str) -> None:
 def acquire_cmd(
     out: Path = typer.Option(..., "--out", help="HDF5 recording to write; its raw log goes beside it (OUT.raw)."),
     config: Optional[Path] = typer.Option(None, "--config", help="Rig config: ports, encoders, limits "
-                                          "(default: the shipped template)."),
+                                          "(default: $RIG_CONFIG, else the user's, see `rig config show`; "
+                                          "--sim falls back to the shipped template)."),
     voltage: float = typer.Option(-9.0, "--voltage", help="Step voltage in V (ignored with --profile)."),
     profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (examples/profiles/)."),
     duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
@@ -186,16 +187,16 @@ def acquire_cmd(
 
     from model.voltage import VoltageProfile, load_profile
     from rig import acquire as acq
-    from rig.config import load_rig_config
+    from rig.config import load_rig_config, toml_tables
+    from rig.config_lookup import find_rig_config
     from rig.live import LiveDisplay
 
     if not sim and (params is not None or reveal_params or speed != 1.0):
         raise RigError("--params, --speed and --reveal-params apply only with --sim", field="--sim")
-    if config is None:
-        from rig.config_lookup import TEMPLATE
-
-        config = TEMPLATE
+    choice = find_rig_config(config, template_allowed=sim)
+    config = choice.path
     cfg = load_rig_config(config)
+    typer.echo(f"rig config: {choice.describe()}")
     u = load_profile(profile) if profile is not None else VoltageProfile.step(voltage)
     p = load_params_option(params) if sim else None
     if dry_run:
@@ -216,7 +217,9 @@ def acquire_cmd(
         return
     typer.echo(f"recording to {out} (raw log {acq.rawlog_path(out)}); Ctrl-C stops safely")
     sys.stdout.flush()
-    kw = dict(force=force, notify=_stderr_line, restore_signals=False)
+    # which file the limits came from, for whoever reads the recording later
+    used = toml_tables([("run.config", {"file": str(choice.path), "origin": choice.origin})])
+    kw = dict(force=force, notify=_stderr_line, restore_signals=False, notes_toml=used)
     state = None
     try:
         with LiveDisplay() as display:
@@ -711,6 +714,48 @@ def map_cmd(
     plot_parameter_map(targets[2], m, force=force)
     typer.echo(f"{len(vals)} x {len(m.u0_V)} points in {m.wall_s:.1f} s wall "
                f"({m.simulated_s / m.wall_s:.3g} simulated s per wall s); wrote map.h5, map.csv, map.png in {out}")
+
+
+# ------------------------------------------------------------ the rig configuration
+
+config_app = typer.Typer(help="The rig configuration: where it is looked up, the one in force, a fresh one.",
+                         no_args_is_help=True)
+app.add_typer(config_app, name="config")
+
+
+@config_app.command("init")
+@user_errors
+def config_init_cmd(
+    out: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: the user's config directory, "
+                                       "where `rig acquire` looks)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing config."),
+):
+    """Write the shipped template (the paper's rig, default ports, +-12 V) to edit for this lab's rig."""
+    from model.files import write_text
+    from rig.config_lookup import TEMPLATE, user_config_path
+
+    out = out if out is not None else user_config_path()
+    write_text(out, TEMPLATE.read_text(encoding="utf-8"), force=force)
+    typer.echo(f"wrote {out}: edit the ports, the encoders' directions and zeros and the supply's limits; "
+               f"`rig config show` prints the config in force")
+
+
+@config_app.command("show")
+@user_errors
+def config_show_cmd(
+    config: Optional[Path] = typer.Option(None, "--config", help="Show this file (checked) instead of the lookup's."),
+):
+    """Print the rig config in force and where it came from (--config, $RIG_CONFIG, the user's, the template)."""
+    from rig.config import load_rig_config
+    from rig.config_lookup import ENV_VAR, find_rig_config, user_config_path
+
+    choice = find_rig_config(config, template_allowed=True)
+    load_rig_config(choice.path)  # a config that would not load is an error here, not at the rig
+    typer.echo(f"# rig config: {choice.describe()}")
+    if choice.origin == "the packaged template":
+        typer.echo(f"# only --sim and rig demo use the template; for the real rig run `rig config init` "
+                   f"(writes {user_config_path()}) or set {ENV_VAR}")
+    typer.echo(choice.path.read_text(encoding="utf-8"), nl=False)
 
 
 if __name__ == "__main__":
