@@ -17,7 +17,6 @@ import dataclasses
 import math
 import os
 import tempfile
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -234,15 +233,12 @@ def params_from_mapping(data: Mapping, path: object = None) -> Params:
 
 def load_params(path: str | os.PathLike) -> Params:
     """Read a parameter set from TOML; errors name the file and the key."""
+    from model.files import read_toml
+
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise RigError("no such parameter file", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML ({exc})", path=path) from None
-    return params_from_mapping(data, path=path)
+    if not path.exists():
+        raise RigError("no such parameter file", path=path)
+    return params_from_mapping(read_toml(path), path=path)
 
 
 def _fmt(value: float) -> str:

@@ -237,15 +237,10 @@ def _axis(t: _Table) -> EncoderAxis:
 
 def load_rig_config(path: str | Path) -> RigConfig:
     """Read and check a rig configuration TOML; RigError names the file and the key."""
+    from model.files import read_toml
+
     path = str(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise RigError("no such file", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML: {exc}", path=path) from None
-    return rig_config_from_mapping(data, path)
+    return rig_config_from_mapping(read_toml(path), path)
 
 
 def rig_config_from_toml(text: str, source: str | None = None) -> RigConfig:

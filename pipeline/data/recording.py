@@ -382,20 +382,65 @@ def _read_series(f: h5py.File, name: str, n: int, kind: str, truncate: bool) -> 
     return ds[:n]
 
 
-def read_recording(path) -> Recording:
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_RECOVER_HINT = "if it was being recorded, `rig recover RUN.raw` rebuilds it from the raw log"
+
+
+def _check_whole(path: Path) -> None:
+    """RigError at once for a file that is empty, not HDF5, or shorter than its superblock says.
+
+    Reading with SWMR skips HDF5's own end-of-file check and retries, for
+    minutes, where a truncated file ends; this check comes first. It reads the
+    end-of-file address of a version 2/3 superblock (the layout this module
+    writes), at the start of the file.
+    """
+    size = path.stat().st_size
+    if size == 0:
+        raise RigError("empty file (0 bytes): not a recording", path=path)
+    with open(path, "rb") as handle:
+        head = handle.read(48)
+    if not head.startswith(_HDF5_SIGNATURE):
+        raise RigError("not an HDF5 file (no HDF5 signature at its start); a recording is HDF5, see docs/format.md",
+                       path=path)
+    version, offset_size = head[8], head[9]
+    if version in (2, 3) and offset_size == 8 and len(head) >= 36:
+        base, _extension, end = (int.from_bytes(head[12 + 8 * k:20 + 8 * k], "little") for k in range(3))
+        if base + end > size:
+            raise RigError(f"truncated: {size} bytes of the {base + end} its header records (a copy cut short "
+                           f"or a full disk); {_RECOVER_HINT}", path=path)
+
+
+def _open_error(exc: OSError, path: Path) -> RigError:
+    """The reason HDF5 gives, in a user's words."""
+    text = str(exc)
+    if "truncated file" in text:
+        return RigError(f"truncated (HDF5: {text.split('(', 1)[-1].rstrip(')')}); a copy cut short or a full "
+                        f"disk; {_RECOVER_HINT}", path=path)
+    if "already open for write" in text or "consistency flags" in text:
+        return RigError("not closed: its writer died or is still writing (a .partial file under another name); "
+                        f"{_RECOVER_HINT}, or read the writer's RUN.h5.partial", path=path)
+    if "signature" in text:
+        return RigError("not an HDF5 file; a recording is HDF5, see docs/format.md", path=path)
+    return RigError(f"cannot open as HDF5: {text}", path=path)
+
+
+def read_recording(path, *, live: bool | None = None) -> Recording:
     """Read and validate a recording (also a live or killed writer's ``.partial`` file).
 
+    live: follow a file a writer has open (HDF5 SWMR reading); by default only
+    for ``.partial`` files, the ones RecordingWriter writes. Other files are
+    read with HDF5's checks, so a truncated, empty or foreign file fails at once.
     Raises RigError naming the file and the field for anything missing or wrong.
     """
     path = Path(path)
     if not path.is_file():
-        raise RigError("no such file", path=path)
+        raise RigError("is a directory, not a recording" if path.is_dir() else "no such file", path=path)
+    live = path.name.endswith(PARTIAL_SUFFIX) if live is None else live
     try:
-        # swmr=True opens files a killed SWMR writer left marked as open, and
-        # reads the ones being written now; it reads ordinary files as well.
-        f = h5py.File(path, "r", swmr=True)
+        _check_whole(path)
+        f = h5py.File(path, "r", swmr=live)
     except OSError as exc:
-        raise RigError(f"cannot open as HDF5: {exc}", path=path) from None
+        raise _open_error(exc, path) from None
     try:
         with f:
             meta = _read_meta(f)
@@ -628,7 +673,14 @@ def import_csv(csv_path, *, sample_rate_hz: float | None = None) -> Recording:
     csv_path = Path(csv_path)
     if not csv_path.is_file():
         raise RigError("no such file", path=csv_path)
+    try:
+        return _read_csv(csv_path, sample_rate_hz)
+    except UnicodeDecodeError as exc:
+        raise RigError(f"not a text file in UTF-8 (byte {exc.start}); a CSV file with the columns "
+                       f"{','.join(CSV_COLUMNS)} is expected", path=csv_path) from None
 
+
+def _read_csv(csv_path: Path, sample_rate_hz: float | None) -> Recording:
     def refuse(line: int, reason: str, column: str | None = None):
         raise RigError(f"line {line}: {reason}", path=csv_path, field=column)
 

@@ -224,6 +224,12 @@ def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int 
         raise RigError(f"only {int(keep.sum())} samples after the {transient_s:g} s transient "
                        f"({t[-1] - t[0]:.3g} s recorded)", path=source or None, field="transient_s")
     t, theta, phi = t[keep], theta[keep], phi[keep]
+    turns = abs(float(theta[-1] - theta[0])) / TWO_PI
+    if turns < 1:
+        # fewer than one crossing of theta = 2 pi k: no section point to classify
+        raise RigError(f"the crank turns {turns:.2g} times in the {t[-1] - t[0]:.3g} s after the {transient_s:g} s "
+                       "transient; classifying needs at least 8 turns (and a few hundred for confidence)",
+                       path=source or None, field="theta_rad")
     window = max(5, int(round(DERIVATIVE_WINDOW_S / dt)) | 1)
     phid = savgol_filter(phi, window, 3, deriv=1, delta=dt)
     thd = savgol_filter(theta, window, 3, deriv=1, delta=dt)

@@ -17,7 +17,6 @@ itself is :class:`pipeline.fit.bootstrap_restart.ParamSpec`.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from importlib.resources import files
 from pathlib import Path
@@ -207,16 +206,12 @@ def paper_fit_config() -> FitConfig:
 
 def load_fit_config(path) -> FitConfig:
     """Read a fit config; every error names the file and the key."""
+    from model.files import read_toml
+
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigError("no such fit config", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RigError(f"cannot read: {exc}", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML ({exc})", path=path) from None
-    return fit_config_from_mapping(data, path)
+    if not path.exists():
+        raise RigError("no such fit config", path=path)
+    return fit_config_from_mapping(read_toml(path), path)
 
 
 def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
