@@ -98,6 +98,7 @@ def simulate_cmd(
 
     if out.exists() and not force:
         raise RigError("exists; pass --force to overwrite", path=out)
+    _check_sample_count(duration, rate)
     p = load_params_option(params)
     u = load_profile(profile) if profile is not None else u0
     encoder = EncoderResolution(counts, counts) if counts else None
@@ -117,6 +118,30 @@ def simulate_cmd(
     speed = (rec.theta_rad[-1] - rec.theta_rad[len(rec) // 2]) / (rec.time_s[-1] - rec.time_s[len(rec) // 2])
     typer.echo(f"wrote {out}: {duration:g} s at {rate:g} Hz ({len(rec)} samples); "
                f"mean crank speed over the second half {speed:.3f} rad/s")
+
+
+# float64 values held per sample while a simulation becomes a recording: the
+# integrator's state and output (t, 4 states, u) and the recording's copies
+_BYTES_PER_SAMPLE = 16 * 8
+
+
+def _check_sample_count(duration_s: float, rate_hz: float) -> None:
+    """RigError before anything is allocated if the samples of a simulation would not fit in memory."""
+    import math
+
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise RigError(f"must be a positive number of Hz, got {rate_hz:g}", field="--rate")
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise RigError(f"must be a positive number of s, got {duration_s:g}", field="--duration")
+    n = duration_s * rate_hz + 1
+    try:
+        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not on Linux: assume 4 GiB
+        free = 4 << 30
+    if n * _BYTES_PER_SAMPLE > free:
+        raise RigError(f"{n:.3g} samples ({duration_s:g} s at {rate_hz:g} Hz) need about "
+                       f"{n * _BYTES_PER_SAMPLE / 2**30:.3g} GiB of memory, {free / 2**30:.3g} GiB are free; "
+                       f"lower --rate or --duration", field="--rate")
 
 
 def _serve(rig, *lines: str) -> None:
@@ -756,6 +781,74 @@ def config_show_cmd(
         typer.echo(f"# only --sim and rig demo use the template; for the real rig run `rig config init` "
                    f"(writes {user_config_path()}) or set {ENV_VAR}")
     typer.echo(choice.path.read_text(encoding="utf-8"), nl=False)
+
+
+# ------------------------------------------------------------ what is installed, what a recording holds
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from pipeline.data.recording import library_versions, software_version
+
+        typer.echo(f"pendulum-rig {software_version()} ({library_versions()})")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the version (and those of numpy, scipy, numba, h5py) and exit."),
+):
+    pass
+
+
+def _one_line(text: str, width: int = 100) -> str:
+    flat = " ".join(line.split("#")[0].strip() for line in text.splitlines() if line.split("#")[0].strip())
+    return flat if len(flat) <= width else flat[: width - 3] + "..."
+
+
+@app.command("info")
+@user_errors
+def info_cmd(recording: Path = typer.Argument(..., help="HDF5 recording to describe.")):
+    """What a recording holds: status, duration, rate, encoders, profile, metadata, lost frames and CRC failures."""
+    import tomllib
+
+    from pipeline.data.recording import read_recording
+
+    rec = read_recording(recording)
+    m = rec.meta
+    duration = float(rec.time_s[-1] - rec.time_s[0]) if len(rec) else 0.0
+    rows = [
+        ("status", m.status),
+        ("source", m.source),
+        ("samples", f"{len(rec)} over {duration:.6g} s at {m.sample_rate_hz:g} Hz (nominal)"),
+        ("encoders", "none recorded" if m.encoder is None else
+         f"theta {m.encoder.theta_counts_per_rev}, phi {m.encoder.phi_counts_per_rev} counts/rev"
+         + ("; raw counts recorded" if rec.theta_counts is not None else "")),
+        ("profile", _one_line(m.voltage_profile) or "none recorded"),
+    ]
+    if m.initial is not None:
+        i = m.initial
+        rows.append(("initial state", f"theta {i.theta_rad:.6g} rad, phi {i.phi_rad:.6g} rad, theta_dot "
+                                      f"{i.theta_dot_rad_s:.6g} rad/s, phi_dot {i.phi_dot_rad_s:.6g} rad/s"))
+    s = m.stats
+    rows.append(("frames", "not recorded (not an acquisition)" if s is None else
+                 f"{s.frames} received, {s.lost_frames} lost in {s.gaps} gaps, {s.crc_failures} CRC failures"))
+    try:
+        run_config = tomllib.loads(m.config).get("run", {}).get("config", {}) if m.config else {}
+    except tomllib.TOMLDecodeError:
+        run_config = {}
+    if run_config:
+        rows.append(("rig config", f"{run_config.get('file')} (from {run_config.get('origin')})"))
+    rows.append(("parameters", "recorded" if m.params else "not recorded"))
+    if m.devices:
+        rows.append(("devices", _one_line(m.devices)))
+    rows += [("created", f"{m.created_utc} by pendulum-rig {m.software_version}"),
+             ("libraries", m.library_versions or "not recorded"),
+             ("format", m.format_version)]
+    typer.echo(f"{recording}")
+    for name, value in rows:
+        typer.echo(f"  {name:<14} {value}")
 
 
 if __name__ == "__main__":
