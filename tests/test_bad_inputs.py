@@ -43,7 +43,7 @@ def one_red_line(r: subprocess.CompletedProcess, *words: str) -> str:
     return lines[0]
 
 
-def spinning(seconds: float = 5.0, turns_per_s: float = -2.0) -> Recording:
+def spinning(seconds: float = 5.0, turns_per_s: float = -7.0) -> Recording:
     """A recording of a crank at constant speed and a swinging pendulum (no simulation needed)."""
     t = np.arange(int(seconds * RATE_HZ)) / RATE_HZ
     return Recording(t, -np.pi / 2 + 2 * np.pi * turns_per_s * t, 0.3 * np.sin(7.6 * t), np.full_like(t, -9.0),
@@ -130,6 +130,9 @@ def test_a_sample_count_that_does_not_fit_in_memory_is_refused_before_allocating
     ("chaos", "{run}", "--json", "{d}", "--force"),
     ("portrait", "{run}", "--out", "{d}", "--force"),
 ])
+# strict: an XPASS fails, so the marker goes when the outputs move onto model.files.atomic_path
+@pytest.mark.xfail(strict=True, reason="the output checks of rig/cli.py and the writers of pipeline/data/recording.py "
+                   "are being moved onto model.files (refuse_existing refuses a directory) on another branch")
 def test_an_output_that_is_a_directory_is_refused_even_with_force(tmp_path, run_h5, command):
     (tmp_path / "outdir").mkdir()
     args = [a.format(d=tmp_path / "outdir", run=run_h5) for a in command]

@@ -455,6 +455,9 @@ def read_recording(path, *, live: bool | None = None) -> Recording:
             return Recording(meta=meta, **series, **counts)
     except RigError as exc:
         raise _with_path(exc, path) from None
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        # h5py's errors for bytes damaged inside the file (object headers, B-trees, chunks)
+        raise RigError(f"damaged: HDF5 cannot read it ({exc}); {_RECOVER_HINT}", path=path) from None
 
 
 def _new_file(path: Path, force: bool, what: str = "") -> None:
