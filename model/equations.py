@@ -7,62 +7,67 @@ down). The closed forms are Eqs. 2-3 of the paper with one correction that a
 Lagrange derivation reveals (docs/model.md): in n_11 the rod-inertia factor is
 ``1 - (a/b)^2 G^2 cos^2 theta``, not ``1 - (a/b)^2 cos^2 theta``.
 
-All functions take the packed parameters of :func:`pack` so that the compiled
-integrator can call them; the Python-facing :func:`matrices` returns M, N, w,
+All functions take the packed parameters of ``model.layout.pack`` so that the
+compiled integrator can call them; the Python-facing :func:`matrices` returns M, N, w,
 r_e for tests and diagnosis, and :func:`derivative` the right-hand side. The
 integrator (model.integrate) calls :func:`accelerations`.
 """
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
 from numba import njit
 
-from model import effects as fx
-from model.params import NAMES, Params
+from model.effects import CATALOGUE, STATE_ARGS, Effect, motor_torque
+from model.layout import (A, ANY_FORCE, B, B1, C_B, C_O, C_S, D_AM, D_AMB, D_AMR, D_K, D_K2, D_K2KB1, D_K3,
+                          D_KB1, D_M22, D_MB, D_MGR, D_MO, D_MMS, D_MSM, D_ROD, D_TS, D_W1, EPS_B, EPS_O, EPS_S,
+                          GRAV, I_B, I_O, K_M, M, M_B, R, SLOT, TAU_E, pack)
+from model.params import Params
 
-# Indices of the paper's symbols in the packed vector (order of model.params.NAMES).
-M_B, M_S, M, A, B, B1, I_O, I_B, I_P, R, K_M, C_O, M_O, EPS_O, C_S, T_S, C_B, M_BF, EPS_S, EPS_B, GRAV = range(21)
-assert NAMES[M_BF] == "M_B" and NAMES[I_P] == "I" and len(NAMES) == 21 == fx._BASE
-
-TWO_OVER_PI = 2.0 / math.pi
-
-# Combinations of parameters that the right-hand side needs, computed once in
-# pack() and stored after the effects' slots: a division costs as much as the
-# rest of a term, and these would otherwise be redone at every evaluation.
-(D_K, D_K2, D_K3, D_KB1, D_K2KB1, D_ROD, D_MMS, D_AM, D_AMB, D_MSM, D_AMR, D_M22, D_W1, D_MGR, D_MO,
- D_TS, D_MB) = range(fx.N_PACKED, fx.N_PACKED + 17)
-N_WITH_DERIVED = D_MB + 1
+__all__ = ["kinematics", "inertia_terms", "gravity", "resistance", "effect_forces", "accelerations", "energy",
+           "matrices", "derivative"]
 
 
-def _derived(v: dict) -> list[float]:
-    a, b, b1, m, m_s, m_b = v["a"], v["b"], v["b1"], v["m"], v["m_s"], v["m_b"]
-    k = a / b
-    kb1 = a * b1 / (b * b)
-    return [k, k * k, k ** 3, kb1, k * k * kb1, (b - b1) ** 2 * m_b, m + m_s, a * m, a * m_b, 1.0 + m_s / m,
-            a * m * v["r"], v["I"] + m * v["r"] ** 2, k * (b - b1) * m_b * v["g"], m * v["g"] * v["r"],
-            TWO_OVER_PI * v["M_O"], TWO_OVER_PI * v["T_S"], TWO_OVER_PI * v["M_B"]]
+def _assemble_effect_forces(effects: tuple[Effect, ...]):
+    """Compile the sum of the force effects' terms from their declarations (model.effects).
 
-
-def pack(params: Params) -> tuple[tuple[float, ...], int]:
-    """The parameters as one flat tuple of floats for the compiled code, and the number of states.
-
-    A tuple, not an array: numba passes it by value, without the reference
-    counting that an array argument costs on every call of the right-hand side.
-    Effects that are off get their neutral value, so their terms vanish.
+    Each term is called with its arguments by name: a state name of
+    ``STATE_ARGS`` passes through, any other name is a slot of the packed
+    vector. A term runs only while its headline differs from its neutral value.
+    The source is kept in ``EFFECT_FORCES_SOURCE``.
     """
-    p = np.zeros(fx.N_PACKED)
-    for i, name in enumerate(NAMES):
-        p[i] = getattr(params, name)
-    for effect in fx.CATALOGUE:
-        values = params.effects.get(effect.name)
-        for prm in effect.params:
-            p[fx.SLOT[prm.key]] = prm.neutral if values is None else values[prm.key]
-        if values is not None and effect.states == 0 and not effect.measurement:
-            p[fx.ANY_FORCE] = 1.0
-    packed = [float(x) for x in p] + _derived(params.values())
-    return tuple(packed), 4 + fx.extra_states(params.effects)
+    lines = [f"def effect_forces({', '.join(STATE_ARGS)}, p):",
+             "    q1 = 0.0", "    q2 = 0.0", "    k1 = 0.0", "    k2 = 0.0"]
+    namespace = {}
+    for e in effects:
+        names = inspect.signature(e.force.py_func).parameters
+        unknown = [n for n in names if n not in STATE_ARGS and n not in SLOT]
+        if unknown:
+            raise ValueError(f"force of {e.name} reads {unknown}: neither a state ({', '.join(STATE_ARGS)}) "
+                             "nor a parameter")
+        fn = "force_" + e.name.replace("-", "_")
+        namespace[fn] = e.force
+        args = ", ".join(n if n in STATE_ARGS else f"p[{SLOT[n]}]" for n in names)
+        head = e.param(e.headline)
+        lines += [f"    if p[{SLOT[head.key]}] != {float(head.neutral)!r}:  # {e.name}",
+                  f"        f1, f2, f3, f4 = {fn}({args})",
+                  "        q1 += f1", "        q2 += f2", "        k1 += f3", "        k2 += f4"]
+    lines.append("    return q1, q2, k1, k2")
+    source = "\n".join(lines) + "\n"
+    exec(compile(source, "<model.equations.effect_forces>", "exec"), namespace)
+    # not cached (generated code has no file); inlined into the cached callers
+    return njit(nogil=True, error_model='numpy', inline='always')(namespace["effect_forces"]), source
+
+
+effect_forces, EFFECT_FORCES_SOURCE = _assemble_effect_forces(tuple(e for e in CATALOGUE if e.force is not None))
+effect_forces.__doc__ = """Extra generalised forces of the switched-on force effects.
+
+Returns (q1, q2, k1, k2): Q_theta = q1 + k1 theta_ddot + k2 phi_ddot and
+Q_phi = q2, in N m (k1, k2 in kg m^2). The arguments are the state and the
+paper's Eq. 3 factors (``model.effects.STATE_ARGS``) and the packed vector.
+"""
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
@@ -136,13 +141,13 @@ def accelerations(th, ph, thd, phd, torque, u, p):
     m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, p)
     w1, w2 = gravity(c, sph, p)
     r1, r2 = resistance(thd, phd, F, p)
-    drive, dtorque = fx.motor_torque(u, thd, torque, p)
+    drive, dtorque = motor_torque(u, thd, torque, p[K_M], p[C_O], p[TAU_E])
     b1 = drive - n11 * thd * thd - n12 * phd * phd - w1 - r1
     b2 = -n21 * thd * thd - w2 - r2
-    if p[fx.ANY_FORCE] != 0.0:
+    if p[ANY_FORCE] != 0.0:
         # Q_theta = q1 + k1 theta'' + k2 phi'': the acceleration terms move to the left,
         # so the theta row of the mass matrix becomes (m11 - k1, m12 - k2).
-        q1, q2, k1, k2 = fx.effect_forces(th, ph, thd, phd, s, c, sph, cph, G, F, F1, H, H1, w1, p)
+        q1, q2, k1, k2 = effect_forces(th, ph, thd, phd, s, c, sph, cph, G, F, F1, H, H1, w1, p)
         b1 += q1
         b2 += q2
         m11e = m11 - k1

@@ -23,7 +23,11 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
+from model.effects import effect_by_name, validate_effects
 from model.errors import RigError
+
+__all__ = ["Symbol", "SYMBOLS", "NAMES", "PAPER_VALUES", "Params", "validate", "paper_params",
+           "params_from_mapping", "load_params", "params_to_toml", "save_params", "write_text_atomic"]
 
 
 @dataclass(frozen=True)
@@ -150,8 +154,6 @@ class Params:
 
     def with_effect(self, name: str, **values: float) -> "Params":
         """A copy with effect ``name`` switched on (catalogue defaults for values not given)."""
-        from model.effects import effect_by_name
-
         effect = effect_by_name(name)
         merged = {p.key: p.default for p in effect.params}
         merged.update(self.effects.get(name, {}))
@@ -192,8 +194,6 @@ def validate(p: Params, path: object = None) -> None:
     if p.b1 > p.b:
         raise RigError(f"the rod's centre of mass b1 = {p.b1} m lies beyond its length b = {p.b} m",
                        path=path, field="b1")
-    from model.effects import validate_effects
-
     validate_effects(p.effects, path=path)
 
 
@@ -251,8 +251,6 @@ def _fmt(value: float) -> str:
 
 def params_to_toml(p: Params, header: str = "") -> str:
     """The TOML text of a parameter set, with the unit and meaning of every value."""
-    from model.effects import effect_by_name
-
     lines = []
     for line in header.splitlines():
         lines.append(f"# {line}".rstrip())

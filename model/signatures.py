@@ -23,29 +23,28 @@ residual at shifted angles, delta dr/dq to first order. For every effect,
 The columns are evaluated at the baseline's parameters (the paper's symbols
 of ``params``; its effects are ignored) and are exact for effects linear in
 their headline (air drag, imbalance, Stribeck) and first order otherwise
-(tilt, slider load, inductance, offsets): docs/effects.md.
+(tilt, slider load, inductance, offsets): docs/effects.md. The columns
+themselves are declared with each effect (``Effect.columns`` in
+``model.effects``); this module evaluates the baseline they take and labels
+them.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from model import effects as fx
-from model.effects import CATALOGUE, TWO_OVER_PI, effect_by_name, slider_normal
-from model.equations import A, C_O, C_S, EPS_S, K_M, T_S, accelerations, gravity, inertia_terms, pack, resistance
+from model.effects import (AIR_DRAG_R_A_GRID, CATALOGUE, STRIBECK_V_ST_GRID, THETA_STEP_RAD, Baseline,
+                           effect_by_name, encoder_offsets)
+from model.equations import accelerations, effect_forces, gravity, inertia_terms, resistance
+from model.layout import C_O, K_M, pack
 from model.params import Params
 
-STRIBECK_V_ST_GRID = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
-"""Default grid of Stribeck speeds v_st for the pivot-stribeck columns, rad/s."""
-
-AIR_DRAG_R_A_GRID = (0.03, 0.05, 0.1, 0.2, 0.4)
-"""Default grid of centre-of-drag distances r_a for the air-drag columns, m."""
-
-THETA_STEP_RAD = 1e-6
-"""Step of the central difference for the theta-offset column, rad (error ~1e-10 relative)."""
+__all__ = ["Motion", "Signature", "residual", "generalised_forces", "motion_from_result", "baseline", "signature",
+           "all_signatures", "STRIBECK_V_ST_GRID", "AIR_DRAG_R_A_GRID", "THETA_STEP_RAD"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,8 +112,7 @@ class Signature:
         """
         effect = effect_by_name(self.effect)
         if self.kind == "components":
-            a, b = (float(x) for x in coef)  # crank-imbalance: m_e_e cos(delta), m_e_e sin(delta)
-            return {"m_e_e": math.hypot(a, b), "delta": math.atan2(b, a)}
+            return effect.components.to_values(coef)
         out = {effect.headline: float(coef)}
         if self.kind == "grid":
             out[self.shape_key] = float(self.shape_values[column])
@@ -166,7 +164,7 @@ def _forces_kernel(th, ph, thd, phd, thdd, phdd, p, q1, q2):
         cph = math.cos(ph[i])
         m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, p)
         w1, w2 = gravity(c, sph, p)
-        a1, a2, k1, k2 = fx.effect_forces(th[i], ph[i], thd[i], phd[i], s, c, sph, cph, G, F, F1, H, H1, w1, p)
+        a1, a2, k1, k2 = effect_forces(th[i], ph[i], thd[i], phd[i], s, c, sph, cph, G, F, F1, H, H1, w1, p)
         q1[i] = a1 + k1 * thdd[i] + k2 * phdd[i]
         q2[i] = a2
 
@@ -200,7 +198,7 @@ def motion_from_result(res) -> Motion:
     accelerations from the model at the physical state.
     """
     p, _ = pack(res.params)
-    dth, dph = fx._offsets(res.params)
+    dth, dph = encoder_offsets(res.params)
     th = np.ascontiguousarray(res.theta - dth)
     ph = np.ascontiguousarray(res.phi - dph)
     torque = np.ascontiguousarray(res.extra[0]) if res.extra.shape[0] else np.zeros(len(res.t))
@@ -211,148 +209,48 @@ def motion_from_result(res) -> Motion:
 
 
 # ---------------------------------------------------------------------------
-# the columns, effect by effect
+# the columns: each effect's own (model.effects), on the baseline along the motion
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def _kinematics_kernel(th, p, F, F1, H):
+def _kinematics_kernel(th, p, G, F, F1, H, H1):
     for i in range(th.shape[0]):
-        s = math.sin(th[i])
-        c = math.cos(th[i])
-        out = inertia_terms(s, c, 0.0, 1.0, p)
-        F[i] = out[7]
-        F1[i] = out[8]
-        H[i] = out[9]
+        out = inertia_terms(math.sin(th[i]), math.cos(th[i]), 0.0, 1.0, p)
+        G[i], F[i], F1[i], H[i], H1[i] = out[6:]
 
 
-def _kinematics(params: Params, theta: np.ndarray):
+def baseline(params: Params, motion: Motion) -> Baseline:
+    """The paper's model at ``params`` (its effects ignored) along ``motion``: the input of the columns."""
     p, _ = pack(params.without_effects())
-    F = np.empty(theta.shape[0])
-    F1 = np.empty(theta.shape[0])
-    H = np.empty(theta.shape[0])
-    _kinematics_kernel(theta, p, F, F1, H)
-    return p, F, F1, H
+    n = len(motion)
+    G, F, F1, H, H1 = (np.empty(n) for _ in range(5))
+    _kinematics_kernel(motion.theta, p, G, F, F1, H, H1)
+    return Baseline(params, motion, G, F, F1, H, H1, functools.partial(residual, params))
 
 
-def _one(effect, q_theta, q_phi, name=None) -> Signature:
-    return Signature(effect, (name or effect_by_name(effect).headline,), q_theta[:, None], q_phi[:, None], "single")
-
-
-def _motor_inductance(params, motion, grid=None):
-    # r = M - (K_M u - C_O theta') = -tau_e dM/dt ~ -tau_e d/dt (K_M u - C_O theta') to first order
-    du = np.gradient(motion.u, motion.t) if len(motion) > 1 else np.zeros(len(motion))
-    q = params.C_O * motion.theta_ddot - params.K_M * du
-    return _one("motor-inductance", q, np.zeros(len(motion)))
-
-
-def _air_drag(params, motion, grid=None):
-    grid = AIR_DRAG_R_A_GRID if grid is None else tuple(grid)
-    p, F, _, _ = _kinematics(params, motion.theta)
-    a = params.a
-    cph, sph = np.cos(motion.phi), np.sin(motion.phi)
-    qt, qp = [], []
-    for ra in grid:
-        vx = -a * F * motion.theta_dot + ra * cph * motion.phi_dot
-        vy = ra * sph * motion.phi_dot
-        kv = np.hypot(vx, vy) / ra ** 3            # per unit c_a
-        qt.append(kv * vx * a * F)
-        qp.append(-kv * ra * (vx * cph + vy * sph))
-    return Signature("air-drag", tuple(f"c_a at r_a = {ra:g} m" for ra in grid), np.column_stack(qt),
-                     np.column_stack(qp), "grid", "r_a", grid)
-
-
-def _crank_imbalance(params, motion, grid=None):
-    # -m_e_e g cos(theta + delta) = (m_e_e cos delta)(-g cos theta) + (m_e_e sin delta)(g sin theta)
-    g = params.g
-    qt = np.column_stack([-g * np.cos(motion.theta), g * np.sin(motion.theta)])
-    return Signature("crank-imbalance", ("m_e_e cos(delta)", "m_e_e sin(delta)"), qt, np.zeros_like(qt),
-                     "components")
-
-
-def _pivot_stribeck(params, motion, grid=None):
-    grid = STRIBECK_V_ST_GRID if grid is None else tuple(grid)
-    sgn = TWO_OVER_PI * np.arctan(params.eps_B * motion.phi_dot)
-    qp = np.column_stack([-sgn * np.exp(-(motion.phi_dot / v) ** 2) for v in grid])
-    return Signature("pivot-stribeck", tuple(f"M_st at v_st = {v:g} rad/s" for v in grid), np.zeros_like(qp), qp,
-                     "grid", "v_st", grid)
-
-
-def _guide_tilt(params, motion, grid=None):
-    # d/d alpha at alpha = 0 of minus the tilted potential's gradient
-    _, F, F1, _ = _kinematics(params, motion.theta)
-    v = params
-    qt = -v.g * v.a * (F1 * v.m_b + F * (v.m_s + v.m))
-    qp = v.m * v.g * v.r * np.cos(motion.phi)
-    return _one("guide-tilt", qt, qp)
-
-
-def _phi_offset(params, motion, grid=None):
-    # d r / d phi: the coupling terms and the pendulum's gravity
-    _, F, _, H = _kinematics(params, motion.theta)
-    v = params
-    sph, cph = np.sin(motion.phi), np.cos(motion.phi)
-    amrF = v.a * v.m * v.r * F
-    qt = amrF * (sph * motion.phi_ddot + cph * motion.phi_dot ** 2)
-    qp = amrF * sph * motion.theta_ddot + v.r * H * sph * motion.theta_dot ** 2 + v.m * v.g * v.r * cph
-    return _one("phi-offset", qt, qp)
-
-
-def _theta_offset(params, motion, grid=None):
-    # d r / d theta by a central difference: every term of Eq. 7 depends on theta
-    h = THETA_STEP_RAD
-    up = residual(params, motion.shifted(d_theta=h))
-    down = residual(params, motion.shifted(d_theta=-h))
-    return _one("theta-offset", (up[0] - down[0]) / (2 * h), (up[1] - down[1]) / (2 * h))
-
-
-@njit(cache=True, nogil=True, error_model='numpy')
-def _slider_load_kernel(th, ph, thd, phd, thdd, phdd, p, out):
-    for i in range(th.shape[0]):
-        s = math.sin(th[i])
-        c = math.cos(th[i])
-        sph = math.sin(ph[i])
-        cph = math.cos(ph[i])
-        m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, p)
-        xbd = -p[A] * F * thd[i]
-        sig = TWO_OVER_PI * math.atan(p[EPS_S] * xbd)
-        f_paper = -(p[C_S] * xbd + p[T_S] * sig)
-        x0, xt, xp, tb = slider_normal(s, c, sph, cph, thd[i], phd[i], G, F, F1, H, H1, f_paper, p)
-        out[i] = p[A] * F * sig * (x0 + xt * thdd[i] + xp * phdd[i])
-
-
-def _slider_load_friction(params, motion, grid=None):
-    # a F sig (N - N_0) with N from the measured accelerations and the paper's friction
-    p, _ = pack(params.without_effects())
-    q = np.empty(len(motion))
-    _slider_load_kernel(motion.theta, motion.phi, motion.theta_dot, motion.phi_dot, motion.theta_ddot,
-                        motion.phi_ddot, p, q)
-    return _one("slider-load-friction", q, np.zeros(len(motion)))
-
-
-SIGNATURES = {
-    "motor-inductance": _motor_inductance,
-    "air-drag": _air_drag,
-    "crank-imbalance": _crank_imbalance,
-    "pivot-stribeck": _pivot_stribeck,
-    "guide-tilt": _guide_tilt,
-    "phi-offset": _phi_offset,
-    "theta-offset": _theta_offset,
-    "slider-load-friction": _slider_load_friction,
-}
-assert set(SIGNATURES) == {e.name for e in CATALOGUE}
-
-
-def signature(name: str, params: Params, motion: Motion, grid=None) -> Signature:
+def signature(name: str, params: Params, motion: Motion, grid=None, base: Baseline | None = None) -> Signature:
     """The regression columns of effect ``name`` on ``motion``, at the baseline ``params``.
 
     ``grid``: the shape values for a grid effect (v_st in rad/s for
-    pivot-stribeck, r_a in m for air-drag); None takes the module's default.
+    pivot-stribeck, r_a in m for air-drag); None takes the effect's default.
+    ``base``: the :func:`baseline` of ``params`` and ``motion`` if already at hand.
     """
-    effect_by_name(name)
-    return SIGNATURES[name](params, motion, grid)
+    effect = effect_by_name(name)
+    base = baseline(params, motion) if base is None else base
+    shapes = (effect.grid if grid is None else tuple(grid)) if effect.shape else ()
+    q_theta, q_phi = effect.columns(base, shapes)
+    n = len(motion)
+    q_theta, q_phi = np.reshape(q_theta, (n, -1)), np.reshape(q_phi, (n, -1))
+    if effect.shape:
+        head, shape = effect.headline, effect.param(effect.shape)
+        names = tuple(f"{head} at {shape.key} = {v:g} {shape.unit}" for v in shapes)
+        return Signature(name, names, q_theta, q_phi, "grid", shape.key, shapes)
+    if effect.components:
+        return Signature(name, effect.components.names, q_theta, q_phi, "components")
+    return Signature(name, (effect.headline,), q_theta, q_phi, "single")
 
 
 def all_signatures(params: Params, motion: Motion) -> list[Signature]:
     """Every catalogue effect's signature on ``motion``, in catalogue order."""
-    return [signature(e.name, params, motion) for e in CATALOGUE]
-
+    base = baseline(params, motion)
+    return [signature(e.name, params, motion, base=base) for e in CATALOGUE]

@@ -19,8 +19,9 @@ from scipy.integrate import solve_ivp
 
 from benchmarks.python_model import make_rhs
 from model.effects import (CATALOGUE, measured_state, physical_state, rest_angle, slider_normal)
-from model.equations import derivative, energy, inertia_terms, matrices, pack
+from model.equations import derivative, energy, inertia_terms, matrices
 from model.integrate import PAPER_Y0, initial_state, simulate
+from model.layout import pack
 from model.params import load_params, paper_params, save_params
 from model.signatures import Motion, generalised_forces, motion_from_result
 
@@ -351,7 +352,8 @@ def _code_normal_minus_static(p, th, ph, thd, phd, thdd, phdd, f_x):
     s, c, sph, cph = math.sin(th), math.cos(th), math.sin(ph), math.cos(ph)
     out = inertia_terms(s, c, sph, cph, pk)
     G, F, F1, H, H1 = out[6:]
-    x0, xt, xp, tb = slider_normal(s, c, sph, cph, thd, phd, G, F, F1, H, H1, f_x, pk)
+    x0, xt, xp, tb = slider_normal(s, c, sph, cph, thd, phd, G, F, F1, H, H1, f_x, p.a, p.b, p.b1, p.m, p.m_b,
+                                   p.m_s, p.I_b, p.r)
     return x0 + xt * thdd + xp * phdd
 
 

@@ -8,9 +8,10 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from benchmarks.python_model import make_rhs
-from model.equations import accelerations, derivative, energy, pack
+from model.equations import accelerations, derivative, energy
 from model.errors import RigError
 from model.integrate import PAPER_Y0, simulate, simulate_batch
+from model.layout import pack
 from model.params import paper_params
 from model.voltage import VoltageProfile
 
