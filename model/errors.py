@@ -6,6 +6,8 @@ It lives in ``model`` because that is the bottom of the import order.
 """
 from __future__ import annotations
 
+__all__ = ["RigError"]
+
 
 class RigError(Exception):
     """A problem with the user's input: names the file, the field and what is wrong."""

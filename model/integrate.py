@@ -32,6 +32,9 @@ from model.layout import DELTA_PHI, DELTA_THETA, pack
 from model.params import Params
 from model.voltage import VoltageProfile, as_profile, segment, voltage_at
 
+__all__ = ["simulate", "simulate_batch", "initial_state", "default_workers", "SimResult", "Sections", "PAPER_Y0",
+           "PAPER_RATE_HZ", "DEFAULT_METHOD", "DEFAULT_RTOL", "DEFAULT_ATOL", "METHODS"]
+
 # The paper's initial conditions (Sect. 3): theta_0 = -pi/2 rad (printed as
 # "rad/s", a slip of units), phi_0 = 0 rad, both at rest.
 PAPER_Y0 = (-math.pi / 2, 0.0, 0.0, 0.0)

@@ -18,6 +18,8 @@ from numba import njit
 
 from model.errors import RigError
 
+__all__ = ["VoltageProfile", "as_profile", "load_profile", "voltage_at", "segment"]
+
 
 @dataclass(frozen=True)
 class VoltageProfile:
