@@ -41,6 +41,9 @@ def _assemble_effect_forces(effects: tuple[Effect, ...]):
     lines = [f"def effect_forces({', '.join(STATE_ARGS)}, p):",
              "    q1 = 0.0", "    q2 = 0.0", "    k1 = 0.0", "    k2 = 0.0"]
     namespace = {}
+    clash = sorted(set(STATE_ARGS) & set(SLOT))
+    if clash:
+        raise ValueError(f"parameters named like states of the right-hand side: {clash}")
     for e in effects:
         names = inspect.signature(e.force.py_func).parameters
         unknown = [n for n in names if n not in STATE_ARGS and n not in SLOT]

@@ -11,6 +11,7 @@ normal force: a Lagrange multiplier derived with sympy.
 """
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
@@ -18,8 +19,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from benchmarks.python_model import make_rhs
-from model.effects import (CATALOGUE, measured_state, physical_state, rest_angle, slider_normal)
-from model.equations import derivative, energy, inertia_terms, matrices
+from model.effects import (CATALOGUE, STATE_ARGS, measured_state, physical_state, rest_angle, slider_normal)
+from model.equations import EFFECT_FORCES_SOURCE, derivative, energy, gravity, inertia_terms, matrices
 from model.integrate import PAPER_Y0, initial_state, simulate
 from model.layout import pack
 from model.params import load_params, paper_params, save_params
@@ -448,3 +449,35 @@ def test_every_effect_is_documented_bounded_and_off_when_neutral(tmp_path):
         every = every.with_effect(e.name)
     assert load_params(save_params(every, tmp_path / "all.toml")) == every
     assert simulate(every, u=-9.0, t_span=(0.0, 2.0), rate_hz=0.0).success
+
+
+def test_each_force_term_gets_its_arguments_by_name():
+    """The assembled sum (model.equations.effect_forces) equals each term called in Python with its arguments
+    looked up by name: the state, the paper's symbols, the effects' keys (imbalance and tilt together)."""
+    rng = np.random.default_rng(5)
+    mo = random_motion(rng, 20)
+    forces = [e for e in CATALOGUE if e.force is not None]
+    assert all(f"# {e.name}" in EFFECT_FORCES_SOURCE for e in forces)
+    assert {e.name for e in CATALOGUE if e.force is None} == {e.name for e in CATALOGUE if e.states or e.measurement}
+    for e in forces:
+        q = P.with_effect(e.name)
+        if e.name == "crank-imbalance":
+            q = q.with_effect("guide-tilt", alpha=0.05)
+        on = [f for f in forces if f.name in q.effects]
+        Qt, Qp = generalised_forces(q, mo)
+        pk, _ = pack(q)
+        known = {p.key: p.neutral for x in CATALOGUE for p in x.params}
+        known.update({k: v for vals in q.effects.values() for k, v in vals.items()}, **q.values())
+        for i in range(len(mo)):
+            th, ph = mo.theta[i], mo.phi[i]
+            s, c, sph, cph = math.sin(th), math.cos(th), math.sin(ph), math.cos(ph)
+            G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, pk)[6:]
+            state = dict(th=th, ph=ph, thd=mo.theta_dot[i], phd=mo.phi_dot[i], s=s, c=c, sph=sph, cph=cph, G=G,
+                         F=F, F1=F1, H=H, H1=H1, w1=gravity(c, sph, pk)[0])
+            assert set(state) == set(STATE_ARGS)
+            args = {**known, **state}
+            terms = [f.force.py_func(**{n: args[n] for n in inspect.signature(f.force.py_func).parameters})
+                     for f in on]
+            q1, q2, k1, k2 = (sum(t[j] for t in terms) for j in range(4))
+            assert Qt[i] == pytest.approx(q1 + k1 * mo.theta_ddot[i] + k2 * mo.phi_ddot[i], rel=1e-12, abs=1e-15)
+            assert Qp[i] == pytest.approx(q2, rel=1e-12, abs=1e-15)
