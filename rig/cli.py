@@ -418,6 +418,7 @@ def compare_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
+    from pipeline.data.figures import save_figures
     from pipeline.dynamics.compare import compare, plot_comparison, save_comparison
     from pipeline.fit.identify import load_runs
 
@@ -443,7 +444,7 @@ def compare_cmd(
     typer.echo(f"wrote {out}")
     if report is not None:
         report.mkdir(parents=True, exist_ok=True)
-        for path in plot_comparison(result, report, force=force):
+        for path in save_figures(plot_comparison(result), report, force=force):
             typer.echo(f"wrote {path}")
 
 
@@ -489,6 +490,7 @@ def orbit_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """The steady state at one voltage, from the paper's initial state by default."""
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_orbit
     from pipeline.dynamics.steady import steady_orbit, write_orbit_json
 
@@ -504,8 +506,8 @@ def orbit_cmd(
         write_orbit_json(orbit, json_path, force=force)
         typer.echo(f"wrote {json_path}")
     if plot:
-        plot_orbit(plot, orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
-                   title=f"u0 = {u0:g} V after {transient:g} s: {_verdict(orbit)}", force=force)
+        save_figure(plot_orbit(orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
+                               title=f"u0 = {u0:g} V after {transient:g} s: {_verdict(orbit)}"), plot, force)
         typer.echo(f"wrote {plot}")
 
 
@@ -545,14 +547,15 @@ def portrait_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing PNG."),
 ):
     """Draw the phase portrait with Poincare points and the spectrum of phi for a recording."""
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_orbit
     from pipeline.data.recording import read_recording
     from pipeline.dynamics.steady import recording_orbit
 
     _refuse_existing([out], force)
     orbit = recording_orbit(read_recording(recording), transient_s=transient, source=str(recording))
-    plot_orbit(out, orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
-               title=f"{recording.name}: {_verdict(orbit)}", force=force)
+    save_figure(plot_orbit(orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
+                           title=f"{recording.name}: {_verdict(orbit)}"), out, force)
     typer.echo(f"wrote {out}: {_verdict(orbit)}")
 
 
@@ -630,6 +633,7 @@ def bifurcation_cmd(
 ):
     """Quasi-static sweep of u0 (paper Fig. 7): section points of phi, the class, period and K at each voltage."""
     from pipeline.dynamics.bifurcation import sweep, sweep_both
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_bifurcation
     from pipeline.dynamics.sweepfile import write_sweep, write_table_csv
 
@@ -653,7 +657,7 @@ def bifurcation_cmd(
     for sw in sweeps:
         write_sweep(out / f"sweep-{sw.direction}.h5", sw, force=force)
         write_table_csv(out / f"sweep-{sw.direction}.csv", sw.table(), force=force)
-    plot_bifurcation(out / "bifurcation.png", sweeps, force=force)
+    save_figure(plot_bifurcation(sweeps), out / "bifurcation.png", force)
     wall = sweeps[0].wall_s
     sim = sum(sw.simulated_s for sw in sweeps)
     for sw in sweeps:
@@ -690,6 +694,7 @@ def map_cmd(
 ):
     """Two-parameter map: an up-sweep of u0 for each value of a second parameter; class and K at each point."""
     from pipeline.dynamics.bifurcation import parameter_map
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_parameter_map
     from pipeline.dynamics.sweepfile import write_map, write_table_csv
 
@@ -707,7 +712,7 @@ def map_cmd(
                           workers=workers or None, progress=progress)
     write_map(targets[0], m, force=force)
     write_table_csv(targets[1], m.table(), force=force)
-    plot_parameter_map(targets[2], m, force=force)
+    save_figure(plot_parameter_map(m), targets[2], force)
     typer.echo(f"{len(vals)} x {len(m.u0_V)} points in {m.wall_s:.1f} s wall "
                f"({m.simulated_s / m.wall_s:.3g} simulated s per wall s); wrote map.h5, map.csv, map.png in {out}")
 

@@ -17,6 +17,7 @@ from model.integrate import Sections
 from model.params import paper_params
 from pipeline.dynamics.bifurcation import SweepSettings, parameter_map, sweep, sweep_both
 from pipeline.dynamics.orbits import SteadyState, same_attractor
+from pipeline.data.figures import save_figure
 from pipeline.dynamics.plots import plot_bifurcation, plot_parameter_map
 from pipeline.dynamics.steady import settle
 from pipeline.dynamics.sweepfile import read_map, read_sweep, write_map, write_sweep, write_table_csv
@@ -252,11 +253,11 @@ def test_sweep_files_refuse_to_overwrite_and_say_what_is_wrong(threaded, tmp_pat
 
 def test_bifurcation_figure(threaded, tmp_path):
     up, down = threaded, sweep(P, settings(start_V=-10.3, stop_V=-10.6), workers=2)
-    path = plot_bifurcation(tmp_path / "b.png", [up, down])
+    path = save_figure(plot_bifurcation([up, down]), tmp_path / "b.png")
     img = mpimg.imread(path)
     assert img.shape[0] > 600 and img.shape[1] > 900
     with pytest.raises(RigError, match="exists"):
-        plot_bifurcation(path, [up])
+        save_figure(plot_bifurcation([up]), path)
 
 
 # ------------------------------------------------------------------- maps
@@ -273,7 +274,7 @@ def test_a_parameter_map_is_a_set_of_sweeps_on_one_executor(tmp_path):
     back = read_map(write_map(tmp_path / "m.h5", m))
     assert back.name == "r" and np.array_equal(back.values, m.values)
     pd.testing.assert_frame_equal(back.table(), t)
-    img = mpimg.imread(plot_parameter_map(tmp_path / "m.png", m))
+    img = mpimg.imread(save_figure(plot_parameter_map(m), tmp_path / "m.png"))
     assert img.shape[1] > 900
     with pytest.raises(RigError) as e:
         parameter_map(P, "length", [1.0], s)

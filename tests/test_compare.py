@@ -10,6 +10,7 @@ import pytest
 
 from model.errors import RigError
 from model.params import paper_params
+from pipeline.data.figures import save_figures
 from pipeline.dynamics.compare import compare, phi_rate, plot_comparison, save_comparison
 from pipeline.fit.config import paper_fit_config
 from pipeline.fit.identify import prepare_run
@@ -80,12 +81,12 @@ def test_the_comparison_is_saved_and_drawn(tmp_path, periodic):
     assert set(doc["recording"]) >= {"K", "mean_crank_speed_rad_s", "n_sections", "steady_state"}
     with pytest.raises(RigError, match="exists"):
         save_comparison(c, path)
-    figures = plot_comparison(c, tmp_path)
+    figures = save_figures(plot_comparison(c), tmp_path)
     assert len(figures) == 5
     for fig in figures:
         assert mpimg.imread(fig).shape[0] > 100
     with pytest.raises(RigError, match="exists"):
-        plot_comparison(c, tmp_path)
+        save_figures(plot_comparison(c), tmp_path)
 
 
 def test_a_run_shorter_than_the_transient_is_refused(periodic):

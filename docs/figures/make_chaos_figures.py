@@ -21,6 +21,7 @@ from scipy.integrate import solve_ivp
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from pipeline.data.figures import save_figure  # noqa: E402
 from pipeline.dynamics.chaos import zero_one_test  # noqa: E402
 from pipeline.dynamics.plots import plot_k_vs_step  # noqa: E402
 
@@ -83,9 +84,9 @@ def rig_figure(out, force):
         for name, (k, w) in res.items():
             key = f"{label}, {name} (sections: K = {k_sec:.2f})"
             curves[key], flags[key] = k, w
-    plot_k_vs_step(out / "chaos_k_vs_step_rig.png", RIG_STEPS, curves, flagged=flags,
-                   title=f"0-1 test on phi(t) sampled every step, N = {RIG_N}, after "
-                         f"{RIG_TRANSIENT_S:g} s", force=force)
+    save_figure(plot_k_vs_step(RIG_STEPS, curves, flagged=flags,
+                               title=f"0-1 test on phi(t) sampled every step, N = {RIG_N}, after "
+                                     f"{RIG_TRANSIENT_S:g} s"), out / "chaos_k_vs_step_rig.png", force)
 
 
 def main(force=False):
@@ -94,9 +95,9 @@ def main(force=False):
     k350, w350 = k_against_step(350.0)
     curves = {"Lorenz rho=28 (chaotic)": k28, "Lorenz rho=350 (periodic)": k350}
     flags = {"Lorenz rho=28 (chaotic)": w28, "Lorenz rho=350 (periodic)": w350}
-    plot_k_vs_step(out / "chaos_k_vs_step_lorenz.png", STEPS, curves, flagged=flags,
-                   xlabel="sampling step [Lorenz time units]",
-                   title=f"0-1 test on x(t) sampled every step, N = {N}", force=force)
+    save_figure(plot_k_vs_step(STEPS, curves, flagged=flags, xlabel="sampling step [Lorenz time units]",
+                               title=f"0-1 test on x(t) sampled every step, N = {N}"),
+                out / "chaos_k_vs_step_lorenz.png", force)
     try:
         import model.integrate  # noqa: F401
     except ImportError:

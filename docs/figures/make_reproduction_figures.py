@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from model.params import paper_params  # noqa: E402
 from pipeline.dynamics.bifurcation import SweepSettings, sweep_both  # noqa: E402
+from pipeline.data.figures import save_figure  # noqa: E402
 from pipeline.dynamics.plots import (plot_bifurcation, plot_class_strips,  # noqa: E402
                             plot_orbit_grid)
 from pipeline.dynamics.steady import steady_orbit  # noqa: E402
@@ -64,11 +65,12 @@ def fig4(force):
         finals.append(o)
         print(f"| {u0:g} | {paper} | " + " | ".join(cells) + " |")
     titles = [f"u0 = {u0:g} V: {verdict(o.kind, o.period)}" for (u0, _), o in zip(FIG4, finals)]
-    plot_orbit_grid(OUT / "repro_fig4_portraits.png", finals, titles=titles, force=force,
-                    title="Phase portraits and Poincare points after 10,000 s from the paper's "
-                          "initial state (cf. Fig. 4)")
-    plot_orbit_grid(OUT / "repro_fig5_spectra.png", finals, what="spectrum", titles=titles,
-                    force=force, title=f"Welch spectra of phi, {SAMPLE_S:g} s at 3124 Hz after 10,000 s (cf. Fig. 5)")
+    save_figure(plot_orbit_grid(finals, titles=titles,
+                                title="Phase portraits and Poincare points after 10,000 s from the paper's "
+                                      "initial state (cf. Fig. 4)"), OUT / "repro_fig4_portraits.png", force)
+    save_figure(plot_orbit_grid(finals, what="spectrum", titles=titles,
+                                title=f"Welch spectra of phi, {SAMPLE_S:g} s at 3124 Hz after 10,000 s (cf. Fig. 5)"),
+                OUT / "repro_fig5_spectra.png", force)
     return finals
 
 
@@ -84,11 +86,12 @@ def sweeps(directory: Path, force):
         write_sweep(down_path, down, force=True)
     for sw in (up, down):
         write_table_csv(OUT / f"repro_fig7_sweep-{sw.direction}.csv", sw.table(), force=True)
-    plot_bifurcation(OUT / "repro_fig7_bifurcation.png", [up, down], force=force,
-                     title="Quasi-static sweeps of u0, 300 s transient and 1000 revolutions per step "
-                           "(cf. Fig. 7)")
-    plot_class_strips(OUT / "repro_fig7_classes.png", [up, down], reference=REFERENCE, force=force,
-                      title="The class at each voltage against the intervals of Sect. 4.2")
+    save_figure(plot_bifurcation([up, down], title="Quasi-static sweeps of u0, 300 s transient and 1000 "
+                                                   "revolutions per step (cf. Fig. 7)"),
+                OUT / "repro_fig7_bifurcation.png", force)
+    save_figure(plot_class_strips([up, down], reference=REFERENCE,
+                                  title="The class at each voltage against the intervals of Sect. 4.2"),
+                OUT / "repro_fig7_classes.png", force)
     return up, down
 
 

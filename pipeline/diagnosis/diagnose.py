@@ -941,6 +941,7 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     import json
 
     from model.params import save_params, write_text_atomic
+    from pipeline.data.figures import save_figure
     from pipeline.diagnosis import plots as dp
 
     out = Path(directory)
@@ -959,12 +960,12 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
                  f"{d.gain_percent:.1f} % lower)" if d.cause else
                  "no unmodelled effect named: this is the paper's model refitted to the runs"))
     save_params(d.extended, params_path, header=header, force=True)
-    dp.plot_residuals(out / "residuals.png", d, force=True)
-    dp.plot_signatures(out / "signatures.png", d, force=True)
-    dp.plot_harmonics(out / "harmonics.png", d, force=True)
-    dp.plot_candidates(out / "candidates.png", d, force=True)
-    dp.plot_models(out / "models.png", d, d.runs, d.baseline_series, d.extended_series, force=True)
-    dp.plot_leftovers(out / "leftovers.png", d, d.baseline_leftovers, force=True)
+    save_figure(dp.plot_residuals(d), out / "residuals.png", force=True)
+    save_figure(dp.plot_signatures(d), out / "signatures.png", force=True)
+    save_figure(dp.plot_harmonics(d), out / "harmonics.png", force=True)
+    save_figure(dp.plot_candidates(d), out / "candidates.png", force=True)
+    save_figure(dp.plot_models(d, d.runs, d.baseline_series, d.extended_series), out / "models.png", force=True)
+    save_figure(dp.plot_leftovers(d, d.baseline_leftovers), out / "leftovers.png", force=True)
     data = report_json(d, str(params_path))
     write_text_atomic(json_path, json.dumps(data, indent=2, default=str) + "\n")
     return data

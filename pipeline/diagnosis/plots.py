@@ -1,4 +1,4 @@
-"""Figures of the model diagnosis (``pipeline.diagnosis.diagnose``), as PNG.
+"""Figures of the model diagnosis (``pipeline.diagnosis.diagnose``).
 
 - :func:`plot_residuals`: phi and omega_f residuals of the refitted paper model
   against the crank revolution, with the measurement's noise band;
@@ -9,8 +9,10 @@
   the last revolutions of each run, with both residuals;
 - :func:`plot_leftovers`: what each model still gets wrong against the noise.
 
-Saved through ``pipeline.dynamics.plots.save_figure`` (temporary file, rename; no
-overwrite without ``force``).
+Every function lays out several panels, takes ``fig=`` (an empty Figure or
+SubFigure to draw into; without it, a Figure of its own: object API, Agg
+canvas, no pyplot) and returns the Figure; none writes a file. Write it with
+:func:`pipeline.data.figures.save_figure` (see :mod:`pipeline.data.figures`).
 """
 from __future__ import annotations
 
@@ -19,7 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.dynamics.plots import new_figure, save_figure
+from matplotlib.figure import FigureBase
+
+from pipeline.data.figures import figure_for
+
+__all__ = ["plot_residuals", "plot_signatures", "plot_harmonics", "plot_candidates", "plot_models",
+           "plot_leftovers"]
 
 TWO_PI = 2.0 * math.pi
 BASE_COLOR = "tab:red"
@@ -31,10 +38,10 @@ def _rev(series):
     return series.travelled_rad / TWO_PI if hasattr(series, "travelled_rad") else series
 
 
-def plot_residuals(path, diagnosis, *, force: bool = False) -> Path:
+def plot_residuals(diagnosis, *, fig: FigureBase | None = None) -> FigureBase:
     """Recording minus refitted paper model, phi and omega_f, against the crank revolution."""
     res = diagnosis.residuals
-    fig = new_figure(11.0, 2.4 * len(res) + 0.6)
+    fig = figure_for(fig, 11.0, 2.4 * len(res) + 0.6)
     axes = fig.subplots(len(res), 2, squeeze=False, sharex="row")
     for row, r in zip(axes, res):
         rev = np.abs(r.theta_rad - r.theta_rad[0]) / TWO_PI
@@ -49,13 +56,13 @@ def plot_residuals(path, diagnosis, *, force: bool = False) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("crank revolutions travelled")
     fig.suptitle("What the paper's model (refitted) gets wrong: recording minus simulation")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_signatures(path, diagnosis, *, force: bool = False) -> Path:
+def plot_signatures(diagnosis, *, fig: FigureBase | None = None) -> FigureBase:
     """Mean residual over the crank phase (theta mod 2 pi) and over phi, each run a line."""
     res = diagnosis.residuals
-    fig = new_figure(11.0, 6.4)
+    fig = figure_for(fig, 11.0, 6.4)
     axes = fig.subplots(2, 2, squeeze=False)
     for r in res:
         for ax, b, label in ((axes[0, 0], r.by_crank_phase_phi, r.name), (axes[1, 0], r.by_crank_phase_omega, r.name),
@@ -70,13 +77,13 @@ def plot_signatures(path, diagnosis, *, force: bool = False) -> Path:
         ax.axhline(0.0, color="0.6", lw=0.6)
     axes[0, 0].legend(fontsize="x-small")
     fig.suptitle("Residual signatures: tied to the mechanism (left) or to the pendulum (right)")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_harmonics(path, diagnosis, *, max_order: float = 12.0, force: bool = False) -> Path:
+def plot_harmonics(diagnosis, *, max_order: float = 12.0, fig: FigureBase | None = None) -> FigureBase:
     """Amplitude of the residuals in harmonics of the crank revolution, against the noise."""
     res = diagnosis.residuals
-    fig = new_figure(11.0, 4.0)
+    fig = figure_for(fig, 11.0, 4.0)
     axes = fig.subplots(1, 2, squeeze=False)[0]
     for r in res:
         for ax, h in ((axes[0], r.harmonics_phi), (axes[1], r.harmonics_omega)):
@@ -89,12 +96,12 @@ def plot_harmonics(path, diagnosis, *, max_order: float = 12.0, force: bool = Fa
             ax.axvline(k, color="0.85", lw=0.5, zorder=0)
     axes[0].legend(fontsize="x-small")
     fig.suptitle("Residual spectra in harmonics of the crank revolution")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_candidates(path, diagnosis, *, force: bool = False) -> Path:
+def plot_candidates(diagnosis, *, fig: FigureBase | None = None) -> FigureBase:
     """Every candidate's signature share and scan gain; the refitted ones' held-out gain and significance."""
-    fig = new_figure(11.0, 4.2)
+    fig = figure_for(fig, 11.0, 4.2)
     ax0, ax1 = fig.subplots(1, 2)
     sig = diagnosis.signatures
     names = [s.effect for s in sig]
@@ -124,14 +131,14 @@ def plot_candidates(path, diagnosis, *, force: bool = False) -> Path:
     ax1.set_title("refitted and validated on left-out runs", fontsize="small")
     verdict = diagnosis.cause or ("tie: " + " / ".join(diagnosis.ambiguous) if diagnosis.ambiguous else "none found")
     fig.suptitle(f"Which effect is missing? {verdict}")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_models(path, diagnosis, runs, base_sims, ext_sims, *, revolutions: float = 4.0,
-                force: bool = False) -> Path:
+def plot_models(diagnosis, runs, base_sims, ext_sims, *, revolutions: float = 4.0,
+                fig: FigureBase | None = None) -> FigureBase:
     """Data, paper's model and extended model over the last revolutions of each run, with residuals."""
     n = len(runs)
-    fig = new_figure(11.0, 3.6 * n + 0.6)
+    fig = figure_for(fig, 11.0, 3.6 * n + 0.6)
     # each run: the signals above, their residuals below on the same x axis
     axes = fig.subplots(2 * n, 2, squeeze=False, gridspec_kw=dict(height_ratios=[3, 1] * n))
     for k, (run, b, e) in enumerate(zip(runs, base_sims, ext_sims)):
@@ -157,12 +164,12 @@ def plot_models(path, diagnosis, runs, base_sims, ext_sims, *, revolutions: floa
             res_ax.set_xlabel("crank revolutions travelled", fontsize="small")
         row[0].legend(fontsize="x-small", loc="upper left")
     fig.suptitle("The models against the data (last revolutions of each run)")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_leftovers(path, diagnosis, baseline_leftovers, *, force: bool = False) -> Path:
+def plot_leftovers(diagnosis, baseline_leftovers, *, fig: FigureBase | None = None) -> FigureBase:
     """Systematic residual of each model against the measurement noise, per run and channel."""
-    fig = new_figure(11.0, 3.8)
+    fig = figure_for(fig, 11.0, 3.8)
     axes = fig.subplots(1, 2)
     runs = [lo.run for lo in diagnosis.leftovers]
     x = np.arange(len(runs))
@@ -181,4 +188,4 @@ def plot_leftovers(path, diagnosis, baseline_leftovers, *, force: bool = False) 
         ax.legend(fontsize="x-small")
     fig.suptitle("What is left against the noise" + (" -- an effect outside the catalogue?" if diagnosis.unexplained
                                                       else ""))
-    return save_figure(fig, path, force)
+    return fig

@@ -280,30 +280,31 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def plot_comparison(result: Comparison, directory, *, force: bool = False) -> list[Path]:
-    """The comparison's figures in ``directory``: residuals, phase portraits, spectra, section points."""
+def plot_comparison(result: Comparison) -> dict:
+    """The comparison's figures, by file name: residuals, phase portraits, spectra, section points.
+
+    Returns ``{"<run>_residuals.png": Figure, ...}``, five of them; nothing is
+    written (:func:`pipeline.data.figures.save_figures` writes them into a directory).
+    """
     from pipeline.fit.plots import plot_fit, plot_section_points, plot_spectra
     from pipeline.dynamics.plots import plot_phase_portrait
 
-    d = Path(directory)
-    if not d.is_dir():
-        raise RigError("directory does not exist", path=d)
     name = Path(result.source).stem or "run"
     r, s = result.recording, result.simulation
-    out = [plot_fit(d / f"{name}_residuals.png", [(r.series, s.series)], [name], force=force,
-                    title="chaotic: point by point only the first seconds mean something" if result.chaotic else None)]
+    out = {f"{name}_residuals.png": plot_fit(
+        [(r.series, s.series)], [name],
+        title="chaotic: point by point only the first seconds mean something" if result.chaotic else None)}
     for label, side in (("recording", r), ("simulation", s)):
         keep = side.t_s >= side.t_s[0] + result.transient_s
-        out.append(plot_phase_portrait(d / f"{name}_phase_{label}.png", side.phi_rad[keep], side.phi_dot_rad_s[keep],
-                                       sections=side.sections, title=f"{name}: {label} after {result.transient_s:g} s",
-                                       force=force))
-    out.append(plot_spectra(d / f"{name}_spectra.png", {"recording": r.spectrum, "simulation": s.spectrum},
-                            f_max_hz=SPECTRUM_BAND_HZ, force=force,
-                            title=f"{name}: spectral distance {result.spectral_distance_db:.2g} dB"))
+        out[f"{name}_phase_{label}.png"] = plot_phase_portrait(
+            side.phi_rad[keep], side.phi_dot_rad_s[keep], sections=side.sections,
+            title=f"{name}: {label} after {result.transient_s:g} s")
+    out[f"{name}_spectra.png"] = plot_spectra(
+        {"recording": r.spectrum, "simulation": s.spectrum}, f_max_hz=SPECTRUM_BAND_HZ,
+        title=f"{name}: spectral distance {result.spectral_distance_db:.2g} dB")
     center = _circ_mean(r.sections.phi) if len(r.sections) else 0.0
-    out.append(plot_section_points(d / f"{name}_sections.png", {"recording": r.sections, "simulation": s.sections},
-                                   center_rad=center, force=force,
-                                   title=f"{name}: KS statistic phi {result.sections_ks_phi:.2f}, "
-                                         f"phi_dot {result.sections_ks_phi_dot:.2f}"))
+    out[f"{name}_sections.png"] = plot_section_points(
+        {"recording": r.sections, "simulation": s.sections}, center_rad=center,
+        title=f"{name}: KS statistic phi {result.sections_ks_phi:.2f}, "
+              f"phi_dot {result.sections_ks_phi_dot:.2f}")
     return out
-

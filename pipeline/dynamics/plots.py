@@ -1,47 +1,27 @@
-"""Figures of the nonlinear-dynamics analysis, saved as PNG.
+"""Figures of the nonlinear-dynamics analysis: phase portraits, spectra, the 0-1 test, sweeps, maps.
 
-Each function takes arrays or result dataclasses and a path, draws one
-figure with matplotlib's Agg canvas (no pyplot, no GUI, the caller's backend
-untouched) and writes it atomically: to a temporary file in the same
-directory, then renamed.  An existing file is only replaced with ``force``.
+Every function draws and returns a matplotlib Figure and writes nothing
+(:mod:`pipeline.data.figures`): one-panel figures take ``ax=`` (draw into it;
+the Figure returned is the one it belongs to), figures of several panels or a
+figure-wide legend take ``fig=`` (an empty Figure or SubFigure). Without
+either, a Figure of its own (object API, Agg canvas, no pyplot). Write it
+with :func:`pipeline.data.figures.save_figure`::
+
+    fig = plot_orbit(orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum)
+    save_figure(fig, "orbit.png", force=False)
 """
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
+from matplotlib.axes import Axes
+from matplotlib.figure import FigureBase
 
 from model.errors import RigError
+from pipeline.data.figures import figure_and_axes, figure_for
 from pipeline.dynamics.chaos import ZeroOneResult, wrap_angle
 
-DPI = 120
-
-
-def new_figure(width_in=6.4, height_in=4.8):
-    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def save_figure(fig: Figure, path, force: bool) -> Path:
-    path = Path(path)
-    if path.exists() and not force:
-        raise RigError("exists; pass force=True to replace it", path=path)
-    if not path.parent.is_dir():
-        raise RigError("directory does not exist", path=path.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+__all__ = ["plot_phase_portrait", "plot_spectrum", "plot_orbit", "plot_pq", "plot_kc", "plot_k_vs_length",
+           "plot_k_vs_step", "plot_bifurcation", "plot_parameter_map", "plot_orbit_grid", "plot_class_strips"]
 
 
 def _break_at_wraps(phi):
@@ -90,44 +70,42 @@ def _draw_spectrum(ax, spectrum, f_max_hz, peaks_hz):
     ax.set_ylabel("PSD [unit$^2$/Hz]")
 
 
-def plot_phase_portrait(path, phi_rad, phi_dot_rad_s, *, sections=None, wrap: bool = True,
-                        title: str | None = None, force: bool = False) -> Path:
+def plot_phase_portrait(phi_rad, phi_dot_rad_s, *, sections=None, wrap: bool = True,
+                        title: str | None = None, ax: Axes | None = None) -> FigureBase:
     """Phase portrait (phi, phi_dot) with the Poincare points on top (paper Fig. 4).
 
     sections: anything with arrays ``phi`` and ``phi_dot`` (e.g.
     :class:`pipeline.dynamics.orbits.Sections`), drawn as red dots.  wrap: draw phi on
     the circle, (-pi, pi] rad, which a turning-over pendulum needs.
     """
-    fig = new_figure()
-    ax = fig.add_subplot()
+    fig, ax = figure_and_axes(ax)
     _draw_portrait(ax, phi_rad, phi_dot_rad_s, sections, wrap)
     if title:
         ax.set_title(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_spectrum(path, spectrum, *, f_max_hz: float | None = None, peaks_hz=None,
-                  title: str | None = None, force: bool = False) -> Path:
+def plot_spectrum(spectrum, *, f_max_hz: float | None = None, peaks_hz=None,
+                  title: str | None = None, ax: Axes | None = None) -> FigureBase:
     """Welch power spectral density on a log scale (paper Fig. 5).
 
     spectrum: :class:`pipeline.dynamics.orbits.Spectrum`; peaks_hz: frequencies to mark.
     """
-    fig = new_figure(6.4, 3.6)
-    ax = fig.add_subplot()
+    fig, ax = figure_and_axes(ax, 6.4, 3.6)
     _draw_spectrum(ax, spectrum, f_max_hz, peaks_hz)
     ax.set_title(title or f"Welch, {spectrum.nperseg} samples/segment, "
                           f"resolution {spectrum.rate_hz / spectrum.nperseg:.3g} Hz")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_orbit(path, phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: float = 10.0,
-               title: str | None = None, force: bool = False) -> Path:
+def plot_orbit(phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: float = 10.0,
+               title: str | None = None, fig: FigureBase | None = None) -> FigureBase:
     """Fig. 4 and 5 of the paper side by side for one steady state.
 
     Left: the phase portrait (phi on the circle, phi_dot) with the Poincare
     points; right: the Welch spectrum of phi up to ``f_max_hz`` Hz.
     """
-    fig = new_figure(11.0, 4.2)
+    fig = figure_for(fig, 11.0, 4.2)
     left, right = fig.subplots(1, 2, width_ratios=[1, 1.2])
     _draw_portrait(left, phi_rad, phi_dot_rad_s, sections, True)
     left.set_title("phase portrait and Poincare points (Fig. 4)", fontsize="medium")
@@ -140,28 +118,25 @@ def plot_orbit(path, phi_rad, phi_dot_rad_s, sections, spectrum, *, f_max_hz: fl
         right.set_axis_off()
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_pq(path, result: ZeroOneResult, *, title: str | None = None,
-            force: bool = False) -> Path:
+def plot_pq(result: ZeroOneResult, *, title: str | None = None, ax: Axes | None = None) -> FigureBase:
     """The translation variables (p_c, q_c) of a 0-1 test for its ``c_pq`` (paper Fig. 6)."""
-    fig = new_figure(4.8, 4.8)
-    ax = fig.add_subplot()
+    fig, ax = figure_and_axes(ax, 4.8, 4.8)
     ax.plot(result.p, result.q, lw=0.4)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(r"$p_c$")
     ax.set_ylabel(r"$q_c$")
     K = "nan" if not np.isfinite(result.K) else f"{result.K:.2f}"
     ax.set_title(title or f"c = {result.c_pq:.3g} rad, N = {result.n_samples}, K = {K}")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_kc(path, results: dict[str, ZeroOneResult], *, title: str | None = None,
-            force: bool = False) -> Path:
+def plot_kc(results: dict[str, ZeroOneResult], *, title: str | None = None,
+            ax: Axes | None = None) -> FigureBase:
     """K_c against c for one or more series (paper Fig. 8b); labels are the dict keys."""
-    fig = new_figure(6.4, 3.6)
-    ax = fig.add_subplot()
+    fig, ax = figure_and_axes(ax, 6.4, 3.6)
     for label, r in results.items():
         K = "nan" if not np.isfinite(r.K) else f"{r.K:.2f}"
         ax.plot(r.c, r.K_c, ".-", lw=0.5, ms=3, label=f"{label} (K = {K})")
@@ -171,12 +146,11 @@ def plot_kc(path, results: dict[str, ZeroOneResult], *, title: str | None = None
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
-def _k_curves(path, x, curves, xlabel, logx, title, force, flagged=None):
-    fig = new_figure(6.4, 3.6)
-    ax = fig.add_subplot()
+def _k_curves(ax, x, curves, xlabel, logx, title, flagged=None):
+    fig, ax = figure_and_axes(ax, 6.4, 3.6)
     for label, k in curves.items():
         line, = ax.plot(x, k, "o-", ms=3, lw=0.8, label=label)
         if flagged is not None and label in flagged:
@@ -195,28 +169,27 @@ def _k_curves(path, x, curves, xlabel, logx, title, force, flagged=None):
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_k_vs_length(path, lengths, curves: dict[str, np.ndarray], *,
-                     title: str | None = None, force: bool = False) -> Path:
+def plot_k_vs_length(lengths, curves: dict[str, np.ndarray], *, title: str | None = None,
+                     ax: Axes | None = None) -> FigureBase:
     """K against the length N of the series (paper Fig. 8a); one curve per dict entry."""
-    return _k_curves(path, np.asarray(lengths), curves, "series length N [samples]", True,
-                     title, force)
+    return _k_curves(ax, np.asarray(lengths), curves, "series length N [samples]", True, title)
 
 
-def plot_k_vs_step(path, steps_s, curves: dict[str, np.ndarray], *, flagged=None,
+def plot_k_vs_step(steps_s, curves: dict[str, np.ndarray], *, flagged=None,
                    xlabel: str = "sampling step [s]", title: str | None = None,
-                   force: bool = False) -> Path:
+                   ax: Axes | None = None) -> FigureBase:
     """K against the time-subsampling step; one curve per dict entry.
 
     flagged: optional dict (same keys) of boolean arrays, True where the 0-1
     test warned of oversampling; those points get a ring.
     """
-    return _k_curves(path, np.asarray(steps_s), curves, xlabel, True, title, force, flagged)
+    return _k_curves(ax, np.asarray(steps_s), curves, xlabel, True, title, flagged)
 
 
-def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = False) -> Path:
+def plot_bifurcation(sweeps, *, title: str | None = None, fig: FigureBase | None = None) -> FigureBase:
     """Bifurcation diagram like the paper's Fig. 7, one panel per sweep.
 
     sweeps: objects with ``u0_V``, ``K`` (one per voltage), ``section_u0_V``,
@@ -230,7 +203,7 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
     sweeps = list(sweeps)
     if not sweeps:
         raise RigError("no sweep to draw", field="sweeps")
-    fig = new_figure(9.0, 3.4 * len(sweeps))
+    fig = figure_for(fig, 9.0, 3.4 * len(sweeps))
     axes = np.atleast_1d(fig.subplots(len(sweeps), 1, sharex=True, squeeze=False)[:, 0])
     legend = {}
     for ax, sw in zip(axes, sweeps):
@@ -265,14 +238,14 @@ def plot_bifurcation(path, sweeps, *, title: str | None = None, force: bool = Fa
                fontsize="small", markerscale=2)
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
 _CLASS_COLOURS = {"period 1": "#c6dbef", "period >= 2": "#2171b5", "quasi-periodic": "#74c476",
                   "chaotic": "#cb181d"}
 
 
-def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = False) -> Path:
+def plot_parameter_map(pmap, *, title: str | None = None, fig: FigureBase | None = None) -> FigureBase:
     """A two-parameter map: the class (left) and K (right) over u0 and a second parameter.
 
     pmap: an object with ``name``, ``unit``, ``values``, ``u0_V``, ``kinds``
@@ -289,7 +262,7 @@ def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = Fa
     for i, (row, per) in enumerate(zip(pmap.kinds, np.asarray(pmap.periods))):
         for j, (k, p) in enumerate(zip(row, per)):
             code[i, j] = names.index(k if k != "periodic" else ("period 1" if p == 1 else "period >= 2"))
-    fig = new_figure(11.0, 4.2)
+    fig = figure_for(fig, 11.0, 4.2)
     left, right = fig.subplots(1, 2)
 
     def edges(x):
@@ -316,11 +289,12 @@ def plot_parameter_map(path, pmap, *, title: str | None = None, force: bool = Fa
         ax.set_title(t, fontsize="medium")
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols: int = 3,
-                    f_max_hz: float = 10.0, title: str | None = None, force: bool = False) -> Path:
+def plot_orbit_grid(orbits, *, what: str = "portrait", titles=None, ncols: int = 3,
+                    f_max_hz: float = 10.0, title: str | None = None,
+                    fig: FigureBase | None = None) -> FigureBase:
     """Several steady states in one figure: phase portraits (paper Fig. 4) or spectra (Fig. 5).
 
     orbits: objects with ``phi_rad``, ``phi_dot_rad_s``, ``sections`` and
@@ -332,7 +306,7 @@ def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols:
     if not orbits:
         raise RigError("no orbit to draw", field="orbits")
     nrows = -(-len(orbits) // ncols)
-    fig = new_figure(4.0 * ncols, 3.2 * nrows)
+    fig = figure_for(fig, 4.0 * ncols, 3.2 * nrows)
     axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
     for i, (ax, o) in enumerate(zip(axes, orbits)):
         if what == "portrait":
@@ -349,15 +323,15 @@ def plot_orbit_grid(path, orbits, *, what: str = "portrait", titles=None, ncols:
         ax.set_axis_off()
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
 _STRIP_COLOURS = {"periodic": "#2171b5", "quasi-periodic": "#74c476", "chaotic": "#cb181d",
                   "regular": "#9ecae1"}
 
 
-def plot_class_strips(path, sweeps, *, reference=None, reference_label: str = "paper",
-                      title: str | None = None, force: bool = False) -> Path:
+def plot_class_strips(sweeps, *, reference=None, reference_label: str = "paper",
+                      title: str | None = None, fig: FigureBase | None = None) -> FigureBase:
     """The class at each voltage as a coloured strip, one per sweep, over reference intervals.
 
     sweeps: objects with ``u0_V``, ``kinds`` and ``label`` or ``direction``.
@@ -369,7 +343,7 @@ def plot_class_strips(path, sweeps, *, reference=None, reference_label: str = "p
 
     sweeps = list(sweeps)
     rows = (1 if reference else 0) + len(sweeps)
-    fig = new_figure(11.0, 0.9 + 0.75 * rows)
+    fig = figure_for(fig, 11.0, 0.9 + 0.75 * rows)
     ax = fig.add_subplot()
     y = rows - 1
     if reference:
@@ -398,7 +372,7 @@ def plot_class_strips(path, sweeps, *, reference=None, reference_label: str = "p
                fontsize="x-small", ncols=4, loc="outside lower center")
     if title:
         ax.set_title(title, fontsize="medium")
-    return save_figure(fig, path, force)
+    return fig
 
 
 def _rect(x, y, w, h, colour):

@@ -959,6 +959,7 @@ def fit_series(runs: Sequence[Run], params: Params, config: FitConfig) -> list[t
 def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, force: bool = False) -> list[Path]:
     """Fig. 2 (fit.png), Fig. 3 (restarts.png) and the numbers (identify.json) in ``directory``."""
     from model.params import write_text_atomic
+    from pipeline.data.figures import save_figure
     from pipeline.fit.plots import plot_fit, plot_restart_history
 
     d = Path(directory)
@@ -967,9 +968,10 @@ def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, forc
     if json_path.exists() and not force:
         raise RigError("exists; pass --force to overwrite", path=json_path)
     labels = [Path(r.source).stem or f"run {i + 1}" for i, r in enumerate(runs)]
-    out = [plot_fit(d / "fit.png", fit_series(runs, result.params, result.config), labels, force=force,
-                    title=f"simulation (red) over recording (green), F_O = {result.f:.3g}"),
-           plot_restart_history(d / "restarts.png", [(s.stage.name, *s.history) for s in result.stages],
-                                force=force)]
+    out = [save_figure(plot_fit(fit_series(runs, result.params, result.config), labels,
+                                title=f"simulation (red) over recording (green), F_O = {result.f:.3g}"),
+                       d / "fit.png", force),
+           save_figure(plot_restart_history([(s.stage.name, *s.history) for s in result.stages]),
+                       d / "restarts.png", force)]
     write_text_atomic(json_path, json.dumps(result_summary(result), indent=2) + "\n")
     return out + [json_path]

@@ -1,4 +1,4 @@
-"""Figures of the identification and of the comparison of a simulation with a recording, as PNG.
+"""Figures of the identification and of the comparison of a simulation with a recording.
 
 - :func:`plot_fit` (paper Fig. 2): phi and omega_f against theta, simulation
   over recording, with the residual below, one row per run;
@@ -8,34 +8,40 @@
   simulation on the same axes (``rig compare``); phase portraits use
   :func:`pipeline.dynamics.plots.plot_phase_portrait`.
 
-Drawn on matplotlib's Agg canvas and saved through ``pipeline.dynamics.plots``'s
-atomic writer (temporary file, rename; no overwrite without ``force``).
+Every function draws and returns a matplotlib Figure and writes nothing
+(:mod:`pipeline.data.figures`): :func:`plot_spectra`, one panel, takes
+``ax=``; the others lay out several panels and take ``fig=`` (an empty Figure
+or SubFigure). Without either, a Figure of its own (object API, Agg canvas,
+no pyplot). Write it with :func:`pipeline.data.figures.save_figure`.
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import FigureBase
 from matplotlib.ticker import MaxNLocator
 
-from pipeline.dynamics.chaos import wrap_angle
-from pipeline.dynamics.plots import new_figure, save_figure
+from pipeline.data.figures import figure_and_axes, figure_for
 from pipeline.data.signals import AngleSeries
+from pipeline.dynamics.chaos import wrap_angle
+
+__all__ = ["plot_fit", "plot_restart_history", "plot_spectra", "plot_section_points"]
 
 SIM_COLOR = "tab:red"     # the paper's Fig. 2: simulation red, experiment green
 EXP_COLOR = "tab:green"
 
 
-def plot_fit(path, pairs: Sequence[tuple[AngleSeries, AngleSeries]], labels: Sequence[str], *,
-             title: str | None = None, force: bool = False) -> Path:
+def plot_fit(pairs: Sequence[tuple[AngleSeries, AngleSeries]], labels: Sequence[str], *,
+             title: str | None = None, fig: FigureBase | None = None) -> FigureBase:
     """Fig. 2: for each (recorded, simulated) pair, phi and omega_f against theta with their residuals.
 
     One row per run; the left column is phi (rad), the right omega_f (rad/s),
     each with the residual simulation - recording in a strip below.
     """
     n = len(pairs)
-    fig = new_figure(11.0, 3.0 * n + 0.4)
+    fig = figure_for(fig, 11.0, 3.0 * n + 0.4)
     grid = fig.add_gridspec(2 * n, 2, height_ratios=[3, 1] * n)
     for row, ((exp, sim), label) in enumerate(zip(pairs, labels)):
         theta = exp.theta_rad
@@ -63,16 +69,16 @@ def plot_fit(path, pairs: Sequence[tuple[AngleSeries, AngleSeries]], labels: Seq
                                                      if exp.direction < 0 else ""))
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]], *,
-                         force: bool = False) -> Path:
+def plot_restart_history(histories: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]], *,
+                         fig: FigureBase | None = None) -> FigureBase:
     """Fig. 3: F_O(p_k) of step 2 against the bootstrap restart k, one panel per stage.
 
     histories: (stage name, k, F_O(p_k), best F_O after round k); k = 0 is step 0.
     """
-    fig = new_figure(5.0 * len(histories), 3.6)
+    fig = figure_for(fig, 5.0 * len(histories), 3.6)
     for i, (name, k, f, best) in enumerate(histories):
         ax = fig.add_subplot(1, len(histories), i + 1)
         f = np.asarray(f, dtype=float)
@@ -84,14 +90,13 @@ def plot_restart_history(path, histories: Sequence[tuple[str, np.ndarray, np.nda
         ax.set_ylabel(r"$F_O$")
         ax.set_title(f"({chr(ord('a') + i)}) {name}", fontsize="small")
         ax.legend(fontsize="x-small")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_spectra(path, spectra: dict, *, f_max_hz: float = 10.0, title: str | None = None,
-                 force: bool = False) -> Path:
+def plot_spectra(spectra: dict, *, f_max_hz: float = 10.0, title: str | None = None,
+                 ax: Axes | None = None) -> FigureBase:
     """Welch spectra (pipeline.dynamics.orbits.Spectrum) of several series on one log axis; labels are the keys."""
-    fig = new_figure(6.4, 3.6)
-    ax = fig.add_subplot()
+    fig, ax = figure_and_axes(ax, 6.4, 3.6)
     colors = {"recording": EXP_COLOR, "simulation": SIM_COLOR}
     for label, spec in spectra.items():
         keep = (spec.f_hz > 0) & (spec.f_hz <= f_max_hz)
@@ -102,13 +107,13 @@ def plot_spectra(path, spectra: dict, *, f_max_hz: float = 10.0, title: str | No
     ax.legend(fontsize="small")
     if title:
         ax.set_title(title, fontsize="small")
-    return save_figure(fig, path, force)
+    return fig
 
 
-def plot_section_points(path, sections: dict, *, center_rad: float = 0.0, title: str | None = None,
-                        force: bool = False) -> Path:
+def plot_section_points(sections: dict, *, center_rad: float = 0.0, title: str | None = None,
+                        fig: FigureBase | None = None) -> FigureBase:
     """Poincare points (phi wrapped about center_rad, phi_dot) of several runs, and the histograms of phi."""
-    fig = new_figure(10.0, 4.0)
+    fig = figure_for(fig, 10.0, 4.0)
     ax = fig.add_subplot(1, 2, 1)
     hist = fig.add_subplot(1, 2, 2)
     colors = {"recording": EXP_COLOR, "simulation": SIM_COLOR}
@@ -127,4 +132,4 @@ def plot_section_points(path, sections: dict, *, center_rad: float = 0.0, title:
     hist.legend(fontsize="x-small")
     if title:
         fig.suptitle(title, fontsize="small")
-    return save_figure(fig, path, force)
+    return fig
