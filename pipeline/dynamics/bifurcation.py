@@ -34,6 +34,7 @@ import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -232,7 +233,11 @@ class Sweep:
         })
 
 
-# ---------------------------------------------------------------- the work
+# ---------------------------------------------------------------- the plan
+#
+# What to run is decided first, from the settings alone: each sweep ("line")
+# is cut into segments. The executor below runs a plan and checks its joins;
+# the plan never depends on the executor or the number of workers.
 
 def params_mapping(params: Params) -> dict:
     """A Params as a plain mapping (Params itself does not pickle; workers rebuild it)."""
@@ -258,6 +263,24 @@ class _Segment:
     rtol: float
     atol: float
 
+
+def _plan(line: int, params: Params, s: SweepSettings) -> list[_Segment]:
+    """The segments of sweep number ``line``, in sweep order, each but the first with its warm-up."""
+    grid = s.grid()
+    size = len(grid) if s.segment_points is None else int(s.segment_points)
+    mapping = params_mapping(params)
+    y0 = None if s.y0 is None else tuple(float(v) for v in s.y0)
+    out = []
+    for index, a in enumerate(range(0, len(grid), size)):
+        b = min(a + size, len(grid))
+        w = 0 if a == 0 else min(int(s.overlap_points), a)
+        out.append(_Segment(line, index, mapping, tuple(float(u) for u in grid[a - w:b]), w, y0, True,
+                            float(s.transient_s), float(s.start_transient_s), int(s.revolutions), int(s.seed), int(s.n_max),
+                            float(s.rtol), float(s.atol)))
+    return out
+
+
+# ------------------------------------------------ the work, on any worker
 
 @dataclass(frozen=True)
 class _SegmentResult:
@@ -287,63 +310,6 @@ def _run_segment(task: _Segment, on_point=None) -> _SegmentResult:
         if on_point is not None:
             on_point()
     return _SegmentResult(task.line, task.index, points, y, simulated)
-
-
-class _Inline(Executor):
-    """Runs each task at once in the calling thread (the sequential case)."""
-
-    def submit(self, fn, /, *args, **kwargs):
-        f = Future()
-        try:
-            f.set_result(fn(*args, **kwargs))
-        except BaseException as exc:  # handed to the caller through the future, as a pool does
-            f.set_exception(exc)
-        return f
-
-
-class _Progress:
-    """Counts finished voltages (warm-ups and reruns included) for a progress callback."""
-
-    def __init__(self, callback, total):
-        self.callback, self.total, self.done = callback, total, 0
-        self.lock = threading.Lock()
-
-    def add_total(self, n):
-        with self.lock:
-            self.total += n
-
-    def point(self, n=1):
-        with self.lock:
-            self.done += n
-            done, total = self.done, self.total
-        if self.callback is not None:
-            self.callback(done, total)
-
-
-def _plan(line: int, params: Params, s: SweepSettings) -> list[_Segment]:
-    grid = s.grid()
-    size = len(grid) if s.segment_points is None else int(s.segment_points)
-    mapping = params_mapping(params)
-    y0 = None if s.y0 is None else tuple(float(v) for v in s.y0)
-    out = []
-    for index, a in enumerate(range(0, len(grid), size)):
-        b = min(a + size, len(grid))
-        w = 0 if a == 0 else min(int(s.overlap_points), a)
-        out.append(_Segment(line, index, mapping, tuple(float(u) for u in grid[a - w:b]), w, y0, True,
-                            float(s.transient_s), float(s.start_transient_s), int(s.revolutions), int(s.seed), int(s.n_max),
-                            float(s.rtol), float(s.atol)))
-    return out
-
-
-def _compare_overlap(prev: _SegmentResult, cur: _SegmentResult):
-    """Pairs (previous segment's point, warm-up point) at the warm-up voltages, with the verdict."""
-    own = {p.u0_V: p for p in prev.points if not p.warmup}
-    out = []
-    for w in (p for p in cur.points if p.warmup):
-        ref = own[w.u0_V]
-        ok, why = same_attractor(ref.sections, w.sections, ref.state, w.state)
-        out.append((ref, w, ok, why))
-    return out
 
 
 @dataclass(frozen=True)
@@ -377,192 +343,331 @@ def _run_confirm(task: _Confirm, on_point=None):
     return ok, why, sa.t_final_s + sb.t_final_s
 
 
+# ----------------------------------------------------------- the joins
+
+def _compare_overlap(prev: _SegmentResult, cur: _SegmentResult):
+    """Pairs (previous segment's point, warm-up point) at the warm-up voltages, with the verdict."""
+    own = {p.u0_V: p for p in prev.points if not p.warmup}
+    out = []
+    for w in (p for p in cur.points if p.warmup):
+        ref = own[w.u0_V]
+        ok, why = same_attractor(ref.sections, w.sections, ref.state, w.state)
+        out.append((ref, w, ok, why))
+    return out
+
+
 # A periodic orbit the classifier calls settled (confidence at least this; a
 # settling one gets half) does not change with more time: two such orbits of
 # different periods, or apart, need no confirming run.
 SETTLED_CONFIDENCE = 0.9
+BOTH_SETTLED = "; both settled periodic orbits"
 
 
 def _settled_periodic(a: SweepPoint, b: SweepPoint) -> bool:
     return all(p.kind == "periodic" and p.confidence >= SETTLED_CONFIDENCE for p in (a, b))
 
 
+def _needs_confirming(s: SweepSettings, a: SweepPoint, b: SweepPoint) -> bool:
+    return s.confirm_s > 0 and not _settled_periodic(a, b)
+
+
+# ------------------------------------------------------------ the executor
+#
+# Event-driven: a join is checked as soon as both its segments are back, so a
+# confirming run or a rerun overlaps the segments still running. The state is
+# explicit: one _Line per sweep, one _Run for all of them; each kind of work
+# out on the executor is a small record with its own handler.
+
+class _Inline(Executor):
+    """Runs each task at once in the calling thread (the sequential case)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        f = Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # handed to the caller through the future, as a pool does
+            f.set_exception(exc)
+        return f
+
+
+class _Progress:
+    """Counts finished voltages (warm-ups and reruns included) for a progress callback."""
+
+    def __init__(self, callback, total):
+        self.callback, self.total, self.done = callback, total, 0
+        self.lock = threading.Lock()
+
+    def add_total(self, n):
+        with self.lock:
+            self.total += n
+
+    def point(self, n=1):
+        with self.lock:
+            self.done += n
+            done, total = self.done, self.total
+        if self.callback is not None:
+            self.callback(done, total)
+
+
+@dataclass(frozen=True)
+class _FirstPass:
+    """A planned segment, warm-up from the initial state included."""
+
+    line: int
+    index: int
+
+
+@dataclass(frozen=True)
+class _Rerun:
+    """A segment rerun from the previous segment's last state (a repaired join)."""
+
+    line: int
+    index: int
+
+
+@dataclass(frozen=True)
+class _JoinCheck:
+    """The two states at a disagreeing join (segment ``index``), both run confirm_s longer."""
+
+    line: int
+    index: int
+    ref: SweepPoint                 # the previous segment's point
+    warm: SweepPoint                # this segment's last warm-up point
+    why: str
+
+
+@dataclass(frozen=True)
+class _CandidateCheck:
+    """A disagreement that decides nothing, both states run confirm_s longer (confirm_all)."""
+
+    line: int
+    ref: SweepPoint
+    other: SweepPoint
+    how: str
+    why: str
+
+
+@dataclass
+class _Line:
+    """One sweep being run: its plan and what has come back so far."""
+
+    params: Params
+    settings: SweepSettings
+    label: str
+    plan: list[_Segment]
+    results: dict[int, _SegmentResult] = field(default_factory=dict)     # by index; the rerun once back
+    first_pass: dict[int, _SegmentResult] = field(default_factory=dict)
+    simulated_s: list[float] = field(default_factory=list)
+    joins: list[Join] = field(default_factory=list)
+    coexisting: list[Coexistence] = field(default_factory=list)
+    next_join: int = 1              # the segment whose join is checked next
+    waiting: bool = False           # a confirming run or a rerun for that join is out
+
+
+@dataclass
+class _Run:
+    """All sweeps on one executor, and the work that is out."""
+
+    lines: list[_Line]
+    executor: Executor
+    in_process: bool                # workers share our memory: progress per voltage, else per task
+    progress: _Progress
+    inflight: dict = field(default_factory=dict)     # Future -> _FirstPass, _Rerun, _JoinCheck, ...
+
+
+def _count_done(progress: _Progress, n_points: int, future: Future) -> None:
+    if not future.cancelled() and future.exception() is None:
+        progress.point(n_points)
+
+
+def _submit(run: _Run, fn, task, n_points: int, work) -> None:
+    """Send ``fn(task)`` to the executor as ``work``; its ``n_points`` voltages count as progress."""
+    if run.in_process:
+        f = run.executor.submit(fn, task, run.progress.point)
+    else:
+        f = run.executor.submit(fn, task)
+        f.add_done_callback(partial(_count_done, run.progress, n_points))
+    run.inflight[f] = work
+
+
+def _submit_confirm(run: _Run, work, u0_V: float, y_a: tuple, y_b: tuple) -> None:
+    line = run.lines[work.line]
+    s = line.settings
+    run.progress.add_total(2)
+    _submit(run, _run_confirm, _Confirm(line.plan[0].params, u0_V, y_a, y_b, float(s.confirm_s),
+                                        int(s.revolutions), int(s.seed), int(s.n_max),
+                                        float(s.rtol), float(s.atol)), 2, work)
+
+
+def _candidate(run: _Run, line_no: int, ref: SweepPoint, other: SweepPoint, how: str, why: str) -> None:
+    """A disagreement that decides nothing: reported, and confirmed with confirm_all."""
+    line = run.lines[line_no]
+    if line.settings.confirm_all and _needs_confirming(line.settings, ref, other):
+        _submit_confirm(run, _CandidateCheck(line_no, ref, other, how, why), ref.u0_V, ref.y_final, other.y_final)
+    else:
+        settled = _settled_periodic(ref, other)
+        line.coexisting.append(Coexistence(other.u0_V, other.kind, other.period, other.K,
+                                           f"{how}: {why}" + (BOTH_SETTLED if settled else ""), settled))
+
+
+def _join_fails(run: _Run, line_no: int, i: int, warm: SweepPoint, why: str, confirmed: bool) -> None:
+    """The join at segment ``i`` does not hold: report it, and rerun the segment (repair)."""
+    line = run.lines[line_no]
+    line.coexisting.append(Coexistence(warm.u0_V, warm.kind, warm.period, warm.K,
+                                       f"segment {i}'s warm-up from the initial state: {why}", confirmed))
+    line.joins.append(Join(i, warm.u0_V, False, line.settings.repair, why))
+    if not line.settings.repair:
+        line.next_join += 1
+        return
+    task = line.plan[i]
+    rerun = replace(task, u0_V=task.u0_V[task.n_warm:], n_warm=0, y0=line.results[i - 1].y_final,
+                    from_start=False)
+    run.progress.add_total(len(rerun.u0_V))
+    _submit(run, _run_segment, rerun, len(rerun.u0_V), _Rerun(line_no, i))
+    line.waiting = True
+
+
+def _check_joins(run: _Run, line_no: int) -> None:
+    """Check the joins of one line, in order, as far as the results back allow."""
+    line = run.lines[line_no]
+    while not line.waiting and line.next_join < len(line.plan):
+        i = line.next_join
+        if i - 1 not in line.results or i not in line.results:
+            return
+        pairs = _compare_overlap(line.results[i - 1], line.results[i])
+        for ref, warm, ok, why in pairs[:-1]:
+            if not ok:
+                _candidate(run, line_no, ref, warm, f"segment {i}'s warm-up from the initial state", why)
+        ref, warm, ok, why = pairs[-1]
+        if ok:
+            line.joins.append(Join(i, warm.u0_V, True, False, why))
+            line.next_join += 1
+        elif _needs_confirming(line.settings, ref, warm):
+            _submit_confirm(run, _JoinCheck(line_no, i, ref, warm, why), warm.u0_V, ref.y_final, warm.y_final)
+            line.waiting = True
+        else:
+            settled = _settled_periodic(ref, warm)
+            _join_fails(run, line_no, i, warm, why + (BOTH_SETTLED if settled else ""), settled)
+
+
+def _first_pass_done(run: _Run, work: _FirstPass, result: _SegmentResult) -> None:
+    line = run.lines[work.line]
+    line.results[work.index] = line.first_pass[work.index] = result
+    line.simulated_s.append(result.simulated_s)
+    _check_joins(run, work.line)
+
+
+def _rerun_done(run: _Run, work: _Rerun, result: _SegmentResult) -> None:
+    line = run.lines[work.line]
+    line.simulated_s.append(result.simulated_s)
+    # the first pass of this segment followed another branch: what differs coexists
+    old = {p.u0_V: p for p in line.first_pass[work.index].points if not p.warmup}
+    for p in result.points:
+        q = old[p.u0_V]
+        ok, why = same_attractor(p.sections, q.sections, p.state, q.state)
+        if not ok:
+            _candidate(run, work.line, p, q, f"segment {work.index} from its own warm-up", why)
+    line.results[work.index] = result
+    line.next_join = work.index + 1
+    line.waiting = False
+    _check_joins(run, work.line)
+
+
+def _join_checked(run: _Run, work: _JoinCheck, value) -> None:
+    line = run.lines[work.line]
+    same, why, simulated = value
+    line.simulated_s.append(simulated)
+    line.waiting = False
+    t = line.settings.confirm_s
+    if same:
+        line.joins.append(Join(work.index, work.warm.u0_V, True, False,
+                               f"{work.why}; after a further {t:g} s: {why}"))
+        line.next_join += 1
+    else:
+        _join_fails(run, work.line, work.index, work.warm,
+                    f"{work.why}; still after a further {t:g} s: {why}", True)
+    _check_joins(run, work.line)
+
+
+def _candidate_checked(run: _Run, work: _CandidateCheck, value) -> None:
+    line = run.lines[work.line]
+    same, why, simulated = value
+    line.simulated_s.append(simulated)
+    t, o = line.settings.confirm_s, work.other
+    line.coexisting.append(Coexistence(
+        o.u0_V, o.kind, o.period, o.K,
+        f"{work.how}: {work.why}; {'the same' if same else 'still'} after a further {t:g} s: {why}",
+        not same))
+
+
+# Each kind of work and its handler, in the order work that comes back together is handled.
+_HANDLERS = {_FirstPass: _first_pass_done, _Rerun: _rerun_done, _JoinCheck: _join_checked,
+             _CandidateCheck: _candidate_checked}
+
+
+def _rank(work) -> tuple:
+    """A fixed order for work that comes back together (segments first, by line and index)."""
+    return list(_HANDLERS).index(type(work)), work.line, getattr(work, "index", 0)
+
+
+def _choose_executor(executor: Executor | None, workers: int | None, n_tasks: int):
+    """(executor to use, the pool we made and must shut down, or None)."""
+    if executor is not None:
+        return executor, None
+    n = workers or default_workers()
+    if n <= 1 or n_tasks <= 1:
+        return _Inline(), None
+    pool = ThreadPoolExecutor(max_workers=min(n, n_tasks))
+    return pool, pool
+
+
+def _drive(run: _Run) -> None:
+    """Submit every planned segment, then handle the work as it comes back until none is out."""
+    try:
+        for line in run.lines:
+            for t in line.plan:
+                _submit(run, _run_segment, t, len(t.u0_V), _FirstPass(t.line, t.index))
+        while run.inflight:
+            done, _ = wait(list(run.inflight), return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=lambda f: _rank(run.inflight[f])):
+                work = run.inflight.pop(f)
+                _HANDLERS[type(work)](run, work, f.result())
+    except BaseException:
+        for f in run.inflight:
+            f.cancel()
+        raise
+
+
+def _finished_sweep(line: _Line, wall_s: float) -> Sweep:
+    """The sweep of one line once its work is done: the points outside warm-ups, in sweep order."""
+    points = [p for i in range(len(line.plan)) for p in line.results[i].points if not p.warmup]
+    sign = 1.0 if line.settings.direction == "up" else -1.0
+    # coexistence records in sweep order; the detail breaks ties, so the order is fixed
+    coexisting = sorted(line.coexisting, key=lambda c: (sign * c.u0_V, c.detail))
+    return Sweep(line.settings, line.params, points, line.joins, coexisting, len(line.plan),
+                 math.fsum(line.simulated_s), wall_s, line.label)
+
+
 def _execute(lines, executor=None, workers=None, progress=None):
     """Run the sweeps ``lines`` (list of (Params, SweepSettings, label)) on one executor.
 
-    Event-driven: a join is checked as soon as both its segments are back, so
-    a confirming run or a rerun overlaps the segments still running. The
-    outcome does not depend on the order in which work comes back.
+    Returns (sweeps, all simulated time in s, wall time in s). The outcome
+    does not depend on the order in which work comes back.
     """
     t_start = time.perf_counter()
-    plans = [_plan(i, p, s) for i, (p, s, _) in enumerate(lines)]
-    tasks = [t for plan in plans for t in plan]
-    counter = _Progress(progress, sum(len(t.u0_V) for t in tasks))
-    own_pool = None
-    if executor is None:
-        n = workers or default_workers()
-        if n <= 1 or len(tasks) <= 1:
-            executor = _Inline()
-        else:
-            executor = own_pool = ThreadPoolExecutor(max_workers=min(n, len(tasks)))
-    # per-voltage progress where the worker shares our memory; else per task
-    in_process = isinstance(executor, (_Inline, ThreadPoolExecutor))
-
-    inflight = {}         # future -> (what it is, its context)
-    results, first_pass = {}, {}
-    simulated = {i: [] for i in range(len(lines))}
-    joins = {i: [] for i in range(len(lines))}
-    coexisting = {i: [] for i in range(len(lines))}
-    next_join = {i: 1 for i in range(len(lines))}
-    waiting = {i: False for i in range(len(lines))}   # a confirm or rerun of this line's join is out
-
-    def submit(fn, task, n_points, what, context):
-        if in_process:
-            f = executor.submit(fn, task, counter.point)
-        else:
-            f = executor.submit(fn, task)
-            f.add_done_callback(lambda _f: None if _f.exception() else counter.point(n_points))
-        inflight[f] = (what, context)
-
-    def confirm(line, u0, ya, yb, what, context):
-        s = lines[line][1]
-        counter.add_total(2)
-        submit(_run_confirm, _Confirm(plans[line][0].params, u0, ya, yb, float(s.confirm_s),
-                                      int(s.revolutions), int(s.seed), int(s.n_max),
-                                      float(s.rtol), float(s.atol)), 2, what, context)
-
-    def needs_confirming(line, a, b):
-        return lines[line][1].confirm_s > 0 and not _settled_periodic(a, b)
-
-    def candidate(line, ref, other, how, why):
-        """A disagreement that decides nothing: reported, and confirmed with confirm_all."""
-        if lines[line][1].confirm_all and needs_confirming(line, ref, other):
-            confirm(line, ref.u0_V, ref.y_final, other.y_final, "candidate",
-                    (line, ref, other, how, why))
-        else:
-            settled = _settled_periodic(ref, other)
-            coexisting[line].append(Coexistence(
-                other.u0_V, other.kind, other.period, other.K,
-                f"{how}: {why}" + ("; both settled periodic orbits" if settled else ""), settled))
-
-    def disagree(line, i, ref, w, why, confirmed):
-        """The join at segment i does not hold: report, and rerun the segment (repair)."""
-        s = lines[line][1]
-        coexisting[line].append(Coexistence(w.u0_V, w.kind, w.period, w.K,
-                                            f"segment {i}'s warm-up from the initial state: {why}",
-                                            confirmed))
-        joins[line].append(Join(i, w.u0_V, False, s.repair, why))
-        if not s.repair:
-            next_join[line] += 1
-            return
-        task = plans[line][i]
-        rerun = replace(task, u0_V=task.u0_V[task.n_warm:], n_warm=0,
-                        y0=results[(line, i - 1)].y_final, from_start=False)
-        counter.add_total(len(rerun.u0_V))
-        submit(_run_segment, rerun, len(rerun.u0_V), "rerun", (line, i))
-        waiting[line] = True
-
-    def advance(line):
-        """Check the joins of this line, in order, as far as the results allow."""
-        plan = plans[line]
-        while not waiting[line] and next_join[line] < len(plan):
-            i = next_join[line]
-            if (line, i - 1) not in results or (line, i) not in results:
-                return
-            pairs = _compare_overlap(results[(line, i - 1)], results[(line, i)])
-            for ref, w, ok, why in pairs[:-1]:
-                if not ok:
-                    candidate(line, ref, w, f"segment {i}'s warm-up from the initial state", why)
-            ref, w, ok, why = pairs[-1]
-            if ok:
-                joins[line].append(Join(i, w.u0_V, True, False, why))
-                next_join[line] += 1
-            elif needs_confirming(line, ref, w):
-                confirm(line, w.u0_V, ref.y_final, w.y_final, "join", (line, i, ref, w, why))
-                waiting[line] = True
-            else:
-                settled = _settled_periodic(ref, w)
-                disagree(line, i, ref, w, why + ("; both settled periodic orbits" if settled else ""),
-                         settled)
-
-    def handle(what, context, value):
-        if what == "segment":
-            results[context] = first_pass[context] = value
-            simulated[value.line].append(value.simulated_s)
-            advance(value.line)
-        elif what == "join":
-            line, i, ref, w, why = context
-            same, why2, sim = value
-            simulated[line].append(sim)
-            waiting[line] = False
-            t = lines[line][1].confirm_s
-            if same:
-                joins[line].append(Join(i, w.u0_V, True, False,
-                                        f"{why}; after a further {t:g} s: {why2}"))
-                next_join[line] += 1
-            else:
-                disagree(line, i, ref, w, f"{why}; still after a further {t:g} s: {why2}", True)
-            advance(line)
-        elif what == "rerun":
-            line, i = context
-            simulated[line].append(value.simulated_s)
-            # the first pass of this segment followed another branch: what differs coexists
-            old = {p.u0_V: p for p in first_pass[context].points if not p.warmup}
-            for p in value.points:
-                q = old[p.u0_V]
-                ok, why = same_attractor(p.sections, q.sections, p.state, q.state)
-                if not ok:
-                    candidate(line, p, q, f"segment {i} from its own warm-up", why)
-            results[context] = value
-            next_join[line] = i + 1
-            waiting[line] = False
-            advance(line)
-        else:   # a candidate confirmed or not
-            line, ref, other, how, why = context
-            same, why2, sim = value
-            simulated[line].append(sim)
-            t = lines[line][1].confirm_s
-            coexisting[line].append(Coexistence(
-                other.u0_V, other.kind, other.period, other.K,
-                f"{how}: {why}; {'the same' if same else 'still'} after a further {t:g} s: {why2}",
-                not same))
-
+    state = [_Line(p, s, label, _plan(i, p, s)) for i, (p, s, label) in enumerate(lines)]
+    n_tasks = sum(len(line.plan) for line in state)
+    executor, own_pool = _choose_executor(executor, workers, n_tasks)
+    total = sum(len(t.u0_V) for line in state for t in line.plan)
+    run = _Run(state, executor, isinstance(executor, (_Inline, ThreadPoolExecutor)), _Progress(progress, total))
     try:
-        for t in tasks:
-            submit(_run_segment, t, len(t.u0_V), "segment", (t.line, t.index))
-        while inflight:
-            done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-            for f in sorted(done, key=lambda f: _rank(inflight[f])):
-                what, context = inflight.pop(f)
-                handle(what, context, f.result())
-    except BaseException:
-        for f in inflight:
-            f.cancel()
-        raise
+        _drive(run)
     finally:
         if own_pool is not None:
             own_pool.shutdown(cancel_futures=True)
     wall = time.perf_counter() - t_start
-    sweeps = []
-    for line, (params, s, label) in enumerate(lines):
-        pts = [p for i in range(len(plans[line])) for p in results[(line, i)].points if not p.warmup]
-        coex = sorted(coexisting[line], key=_order(s))
-        sweeps.append(Sweep(s, params, pts, joins[line], coex, len(plans[line]),
-                            math.fsum(simulated[line]), wall, label))
-    return sweeps, math.fsum(math.fsum(v) for v in simulated.values()), wall
-
-
-def _rank(item):
-    """A fixed order for work that comes back together (segments first, by line and index)."""
-    what, context = item
-    order = ("segment", "rerun", "join", "candidate").index(what)
-    return (order, context[0], context[1] if isinstance(context[1], int) else 0)
-
-
-def _order(s: SweepSettings):
-    """Coexistence records in sweep order (the detail breaks ties, so the order is fixed)."""
-    sign = 1.0 if s.direction == "up" else -1.0
-    return lambda c: (sign * c.u0_V, c.detail)
+    sweeps = [_finished_sweep(line, wall) for line in run.lines]
+    return sweeps, math.fsum(math.fsum(line.simulated_s) for line in run.lines), wall
 
 
 def sweep(params: Params, settings: SweepSettings, *, executor: Executor | None = None,
