@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
+import secrets
 import tomllib
 from contextlib import contextmanager
 from pathlib import Path
@@ -23,8 +23,8 @@ from typing import Any, Callable, Iterator, Sequence
 
 from model.errors import RigError
 
-__all__ = ["refuse_existing", "atomic_path", "write_text", "write_bytes", "read_toml", "parse_toml", "Table",
-           "POSITIVE", "FINITE", "NON_NEGATIVE"]
+__all__ = ["refuse_existing", "atomic_path", "publish", "write_text", "write_bytes", "read_toml", "parse_toml",
+           "Table", "REQUIRED", "POSITIVE", "FINITE", "NON_NEGATIVE", "EXISTS"]
 
 EXISTS = "exists; pass --force to overwrite"
 
@@ -42,20 +42,45 @@ def refuse_existing(path, force: bool = False, what: str = "") -> Path:
     return path
 
 
-def _publish(tmp: Path, path: Path, force: bool) -> None:
-    """Move a finished temporary file into place, atomically, never over a file unless ``force``."""
+def publish(src, path, force: bool = False) -> Path:
+    """Move the finished file ``src`` to ``path`` in the same directory, atomically; returns ``path``.
+
+    Never over an existing file unless ``force`` (RigError, ``src`` stays). For a
+    writer that must own the name of its temporary file (the live recording's
+    ``.partial``); everything else uses :func:`atomic_path`.
+    """
+    src, path = Path(src), Path(path)
     if force:
-        os.replace(tmp, path)
-        return
+        os.replace(src, path)
+        return path
     try:
-        os.link(tmp, path)  # fails if path appeared meanwhile: no window between check and rename
+        os.link(src, path)  # fails if path appeared meanwhile: no window between check and rename
     except FileExistsError:
         raise RigError(EXISTS, path=path) from None
     except OSError:  # file systems without hard links
         refuse_existing(path, force)
-        os.rename(tmp, path)
-        return
-    os.unlink(tmp)
+        os.rename(src, path)
+        return path
+    os.unlink(src)
+    return path
+
+
+def _new_temp_beside(path: Path) -> Path:
+    """A new empty file ``.<name>.<random>.tmp`` beside ``path``, so renaming it over ``path`` is atomic.
+
+    Created with mode 0o666 less the umask, like any new file (mkstemp's 0o600
+    would make every published output private to its writer).
+    """
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise RigError(f"cannot write here: {exc.strerror or exc}", path=path) from None
+        return tmp
+    raise RigError("cannot find a free temporary name beside it", path=path)
 
 
 @contextmanager
@@ -74,15 +99,10 @@ def atomic_path(path, force: bool = False, *, mkdir: bool = True) -> Iterator[Pa
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise RigError(f"cannot create the directory: {exc.strerror or exc}", path=path.parent) from None
-    try:
-        fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise RigError(f"cannot write here: {exc.strerror or exc}", path=path) from None
-    os.close(fd)
-    tmp = Path(name)
+    tmp = _new_temp_beside(path)
     try:
         yield tmp
-        _publish(tmp, path, force)
+        publish(tmp, path, force)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -110,12 +130,15 @@ def parse_toml(text: str, source=None) -> dict:
         raise RigError(f"not valid TOML: {exc}", path=source) from None
 
 
-def read_toml(path) -> dict:
-    """Read a TOML file; RigError if it is missing, not a file, not UTF-8 or not valid TOML."""
+def read_toml(path, what: str = "file") -> dict:
+    """Read a TOML file; RigError if it is missing, not a file, not UTF-8 or not valid TOML.
+
+    ``what`` names the file in "no such ..." (``"parameter file"``, ``"fit config"``).
+    """
     try:
         raw = Path(path).read_bytes()
     except FileNotFoundError:
-        raise RigError("no such file", path=path) from None
+        raise RigError(f"no such {what}", path=path) from None
     except IsADirectoryError:
         raise RigError("is a directory, not a TOML file", path=path) from None
     except OSError as exc:
@@ -131,6 +154,8 @@ Check = tuple[Callable[[Any], bool], str]
 POSITIVE: Check = (lambda v: v > 0 and math.isfinite(v), "must be > 0")
 NON_NEGATIVE: Check = (lambda v: v >= 0 and math.isfinite(v), "must be >= 0")
 FINITE: Check = (math.isfinite, "must be finite")
+REQUIRED = object()
+"""The default of :meth:`Table.get` for a key that must be there."""
 _KIND_NAMES = {int: "an integer", float: "a number", str: "a string", bool: "true or false", list: "a list",
                dict: "a table"}
 
@@ -182,10 +207,27 @@ class Table:
         sub = Table(value, self.field(key), self.path)
         return sub if keys is None else sub.only(keys)
 
-    def get(self, key: str, kind: type, default=None, *, check: Check | None = None):
-        """The value of ``key``, of type ``kind`` (an integer is accepted as a float); ``default`` None: required."""
+    def tables(self, key: str, keys: Sequence[str] | None = None, *, required: bool = True) -> list["Table"]:
+        """The array of tables ``key`` (``[[key]]`` in TOML), each named ``key[i]`` and holding only ``keys``.
+
+        Not ``required``: an absent array is an empty list. A present one must hold at least one table.
+        """
+        value = self.data.get(key)
+        if value is None and not required:
+            return []
+        if not isinstance(value, list) or not value or not all(isinstance(v, dict) for v in value):
+            raise self.error(key, f"must be one or more [[{self.field(key)}]] tables")
+        subs = [Table(v, f"{self.field(key)}[{i}]", self.path) for i, v in enumerate(value)]
+        return subs if keys is None else [sub.only(keys) for sub in subs]
+
+    def get(self, key: str, kind: type, default=REQUIRED, *, check: Check | None = None):
+        """The value of ``key``, of type ``kind`` (an integer is accepted as a float).
+
+        ``default``: what an absent key gives (it may be None); without one the key is required.
+        ``check``: (predicate, reason), e.g. :data:`POSITIVE`.
+        """
         if key not in self.data:
-            if default is None:
+            if default is REQUIRED:
                 raise self.error(key, "missing")
             return default
         value = self.data[key]

@@ -16,14 +16,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
 from model.errors import RigError
+from model.files import read_toml, write_text
 
 
 @dataclass(frozen=True)
@@ -234,15 +233,7 @@ def params_from_mapping(data: Mapping, path: object = None) -> Params:
 
 def load_params(path: str | os.PathLike) -> Params:
     """Read a parameter set from TOML; errors name the file and the key."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise RigError("no such parameter file", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML ({exc})", path=path) from None
-    return params_from_mapping(data, path=path)
+    return params_from_mapping(read_toml(path, "parameter file"), path=path)
 
 
 def _fmt(value: float) -> str:
@@ -272,22 +263,5 @@ def params_to_toml(p: Params, header: str = "") -> str:
 
 
 def save_params(p: Params, path: str | os.PathLike, header: str = "", *, force: bool = True) -> Path:
-    """Write a parameter set as TOML, atomically (temp file, then rename)."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=path)
-    write_text_atomic(path, params_to_toml(p, header))
-    return path
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write text to a temp file beside ``path`` and rename it, so no half file is ever seen."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write a parameter set as TOML, atomically; an existing file only if ``force``."""
+    return write_text(path, params_to_toml(p, header), force)

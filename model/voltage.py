@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from model.errors import RigError
+from model.files import read_toml
 
 
 @dataclass(frozen=True)
@@ -175,14 +176,5 @@ def segment(t, knot_t, knot_u, before):
 
 def load_profile(path) -> VoltageProfile:
     """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see configs/)."""
-    import tomllib
-    from pathlib import Path
-
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigError("no such profile file", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML ({exc})", path=path) from None
+    data = read_toml(path, "profile file")
     return VoltageProfile.from_mapping(data.get("profile", data), path=path)

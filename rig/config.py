@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from model.errors import RigError
+from model.files import FINITE, NON_NEGATIVE, POSITIVE, Table, parse_toml, read_toml
 from rig.protocol import link_budget_hz
 
 POLARITIES = ("bipolar", "positive", "negative")
@@ -182,55 +182,14 @@ def toml_tables(tables) -> str:
     return "\n".join(out)
 
 
-class _Table:
-    """One TOML table and its dotted name, handing out checked values."""
-
-    def __init__(self, data: dict, name: str, path: str):
-        self.data, self.name, self.path = data, name, path
-
-    def _field(self, key: str) -> str:
-        return f"{self.name}.{key}" if self.name else key
-
-    def error(self, key: str, reason: str) -> RigError:
-        return RigError(reason, path=self.path, field=self._field(key))
-
-    def table(self, key: str, keys: tuple[str, ...]) -> _Table:
-        """The sub-table ``key``, which may hold only ``keys`` (a typo is caught first)."""
-        value = self.data.get(key)
-        if not isinstance(value, dict):
-            raise self.error(key, "missing table" if value is None else "must be a table")
-        sub = _Table(value, self._field(key), self.path)
-        unknown = sorted(set(value) - set(keys))
-        if unknown:
-            raise sub.error(unknown[0], f"unknown key (a typo? the keys are {', '.join(keys)})")
-        return sub
-
-    def get(self, key: str, kind: type, default=None, *, check=None):
-        """The value of ``key``, of type ``kind``; ``default`` None: required."""
-        if key not in self.data:
-            if default is None:
-                raise self.error(key, "missing")
-            return default
-        value = self.data[key]
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
-            raise self.error(key, f"must be {_KIND_NAMES[kind]}, got {value!r}")
-        if check is not None and not check[0](value):
-            raise self.error(key, f"{check[1]}, got {value!r}")
-        return value
-
-
-_KIND_NAMES = {int: "an integer", float: "a number", str: "a string"}
-_POSITIVE = (lambda v: v > 0 and math.isfinite(v), "must be > 0")
 _AXIS_KEYS = ("counts_per_rev", "direction", "zero_offset_rad")
 
 
-def _axis(t: _Table) -> EncoderAxis:
+def _axis(t: Table) -> EncoderAxis:
     axis = EncoderAxis(
-        counts_per_rev=t.get("counts_per_rev", int, check=_POSITIVE),
+        counts_per_rev=t.get("counts_per_rev", int, check=POSITIVE),
         direction=t.get("direction", int, 1, check=(lambda v: v in (1, -1), "must be 1 or -1")),
-        zero_offset_rad=t.get("zero_offset_rad", float, 0.0, check=(math.isfinite, "must be finite")),
+        zero_offset_rad=t.get("zero_offset_rad", float, 0.0, check=FINITE),
     )
     return axis
 
@@ -238,14 +197,7 @@ def _axis(t: _Table) -> EncoderAxis:
 def load_rig_config(path: str | Path) -> RigConfig:
     """Read and check a rig configuration TOML; RigError names the file and the key."""
     path = str(path)
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise RigError("no such file", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML: {exc}", path=path) from None
-    return rig_config_from_mapping(data, path)
+    return rig_config_from_mapping(read_toml(path), path)
 
 
 def rig_config_from_toml(text: str, source: str | None = None) -> RigConfig:
@@ -253,10 +205,7 @@ def rig_config_from_toml(text: str, source: str | None = None) -> RigConfig:
 
     Tables other than encoder, supply and acquisition (a recording's ``[run]``) are ignored.
     """
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML: {exc}", path=source) from None
+    data = parse_toml(text, source)
     return rig_config_from_mapping({k: v for k, v in data.items() if k in _TABLES}, source)
 
 
@@ -265,14 +214,11 @@ _TABLES = ("encoder", "supply", "acquisition")
 
 def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
     """Check a parsed rig configuration; RigError names the file and the key."""
-    root = _Table(data, "", path)
-    unknown = sorted(set(data) - set(_TABLES))
-    if unknown:
-        raise root.error(unknown[0], f"unknown table (the tables are {', '.join(_TABLES)})")
+    root = Table(data, path=path).only(_TABLES, what="table")
 
     e = root.table("encoder", ("port", "baud", "rate_hz", "hello_timeout_s", "reply_timeout_s", "theta", "phi"))
-    baud = e.get("baud", int, 921600, check=_POSITIVE)
-    rate = e.get("rate_hz", float, 3124.0, check=_POSITIVE)
+    baud = e.get("baud", int, 921600, check=POSITIVE)
+    rate = e.get("rate_hz", float, 3124.0, check=POSITIVE)
     if rate > link_budget_hz(baud):
         raise e.error(
             "rate_hz",
@@ -283,8 +229,8 @@ def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
         port=e.get("port", str),
         baud=baud,
         rate_hz=rate,
-        hello_timeout_s=e.get("hello_timeout_s", float, 2.0, check=_POSITIVE),
-        reply_timeout_s=e.get("reply_timeout_s", float, 1.0, check=_POSITIVE),
+        hello_timeout_s=e.get("hello_timeout_s", float, 2.0, check=POSITIVE),
+        reply_timeout_s=e.get("reply_timeout_s", float, 1.0, check=POSITIVE),
         theta=_axis(e.table("theta", _AXIS_KEYS)),
         phi=_axis(e.table("phi", _AXIS_KEYS)),
         source=path,
@@ -292,9 +238,8 @@ def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
 
     s = root.table("supply", ("port", "baud", "polarity", "u_min_V", "u_max_V", "slew_V_per_s", "reply_timeout_s"))
     polarity = s.get("polarity", str, "bipolar", check=(lambda v: v in POLARITIES, f"must be one of {POLARITIES}"))
-    finite = (math.isfinite, "must be finite")
-    u_min = s.get("u_min_V", float, check=finite)
-    u_max = s.get("u_max_V", float, check=finite)
+    u_min = s.get("u_min_V", float, check=FINITE)
+    u_max = s.get("u_max_V", float, check=FINITE)
     if u_min > u_max:
         raise s.error("u_max_V", f"must be >= u_min_V = {u_min:g} V, got {u_max:g}")
     if polarity == "positive" and u_min < 0:
@@ -305,12 +250,12 @@ def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
         raise s.error("u_min_V" if u_min > 0 else "u_max_V", "the limits must include 0 V, the safe state")
     supply = SupplyConfig(
         port=s.get("port", str),
-        baud=s.get("baud", int, 9600, check=_POSITIVE),
+        baud=s.get("baud", int, 9600, check=POSITIVE),
         polarity=polarity,
         u_min_V=u_min,
         u_max_V=u_max,
-        slew_V_per_s=s.get("slew_V_per_s", float, check=_POSITIVE),
-        reply_timeout_s=s.get("reply_timeout_s", float, 1.0, check=_POSITIVE),
+        slew_V_per_s=s.get("slew_V_per_s", float, check=POSITIVE),
+        reply_timeout_s=s.get("reply_timeout_s", float, 1.0, check=POSITIVE),
         source=path,
     )
 
@@ -319,11 +264,11 @@ def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
         a = root.table("acquisition", tuple(f.name for f in fields(AcquisitionConfig)))
         d = AcquisitionConfig()
         acquisition = AcquisitionConfig(
-            stall_timeout_s=a.get("stall_timeout_s", float, d.stall_timeout_s, check=_POSITIVE),
+            stall_timeout_s=a.get("stall_timeout_s", float, d.stall_timeout_s, check=POSITIVE),
             flush_interval_s=a.get("flush_interval_s", float, d.flush_interval_s,
                                    check=(lambda v: 0 < v <= 0.5, "must be > 0 and <= 0.5 (docs/format.md)")),
-            lead_in_s=a.get("lead_in_s", float, d.lead_in_s, check=(lambda v: 0 <= v < math.inf, "must be >= 0")),
+            lead_in_s=a.get("lead_in_s", float, d.lead_in_s, check=NON_NEGATIVE),
             supply_check_interval_s=a.get("supply_check_interval_s", float, d.supply_check_interval_s,
-                                          check=_POSITIVE),
+                                          check=POSITIVE),
         )
     return RigConfig(encoder=encoder, supply=supply, acquisition=acquisition, source=path)
