@@ -29,16 +29,20 @@ __all__ = ["refuse_existing", "atomic_path", "publish", "write_text", "write_byt
 EXISTS = "exists; pass --force to overwrite"
 
 
-def refuse_existing(path, force: bool = False, what: str = "") -> Path:
+def refuse_existing(path, force: bool = False, what: str = "", *, need_dir: bool = False) -> Path:
     """Check that ``path`` may be written: RigError if it is a directory, or exists and not ``force``.
 
     ``what`` (e.g. ``"a raw log of an earlier run "``) is put before the reason.
+    ``need_dir``: also refuse if its directory does not exist (a check before a
+    long computation whose writer will not create it).
     """
     path = Path(path)
     if path.is_dir():
         raise RigError(f"{what}is a directory; give a file name", path=path)
     if path.exists() and not force:
         raise RigError(f"{what}{EXISTS}", path=path)
+    if need_dir and not path.parent.is_dir():
+        raise RigError("directory does not exist", path=path.parent)
     return path
 
 
@@ -91,10 +95,8 @@ def atomic_path(path, force: bool = False, *, mkdir: bool = True) -> Iterator[Pa
     is a directory. ``mkdir``: create missing parent directories, else refuse
     with "directory does not exist".
     """
-    path = refuse_existing(path, force)
+    path = refuse_existing(path, force, need_dir=not mkdir)
     if not path.parent.is_dir():
-        if not mkdir:
-            raise RigError("directory does not exist", path=path.parent)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -108,16 +110,16 @@ def atomic_path(path, force: bool = False, *, mkdir: bool = True) -> Iterator[Pa
         raise
 
 
-def write_text(path, text: str, force: bool = False) -> Path:
-    """Write text (UTF-8) atomically; refuses an existing file unless ``force``."""
-    with atomic_path(path, force) as tmp:
+def write_text(path, text: str, force: bool = False, *, mkdir: bool = True) -> Path:
+    """Write text (UTF-8) atomically; refuses an existing file unless ``force`` (``mkdir``: see atomic_path)."""
+    with atomic_path(path, force, mkdir=mkdir) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
 
 
-def write_bytes(path, data: bytes, force: bool = False) -> Path:
-    """Write bytes atomically; refuses an existing file unless ``force``."""
-    with atomic_path(path, force) as tmp:
+def write_bytes(path, data: bytes, force: bool = False, *, mkdir: bool = True) -> Path:
+    """Write bytes atomically; refuses an existing file unless ``force`` (``mkdir``: see atomic_path)."""
+    with atomic_path(path, force, mkdir=mkdir) as tmp:
         tmp.write_bytes(data)
     return Path(path)
 

@@ -18,7 +18,6 @@ recording and its recovery from the raw log are identical.
 from __future__ import annotations
 
 import math
-import os
 import signal
 import threading
 import time
@@ -30,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from model.errors import RigError
+from model.files import read_toml, refuse_existing, write_text
 from model.voltage import VoltageProfile
 from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
                                 RecordingMeta, RecordingWriter, software_version, utc_now, write_recording)
@@ -110,16 +110,11 @@ def check_plan(cfg: RigConfig, profile: VoltageProfile, duration_s: float) -> Pl
 
 def check_outputs(out, force: bool, extra: tuple[Path, ...] = ()) -> None:
     """RigError if the recording, its partial file, its raw log (or ``extra``) exist and not force."""
-    out = Path(out)
-    if not out.parent.is_dir():
-        raise RigError("directory does not exist", path=out.parent)
-    if force:
-        return
-    for path, what in ((out, ""), (out.with_name(out.name + PARTIAL_SUFFIX), "a partial recording of an earlier run "
-                                   "(recover or remove it) "), (rawlog_path(out), "a raw log of an earlier run "),
-                       *((p, "") for p in extra)):
-        if path.exists():
-            raise RigError(f"{what}exists; use --force to overwrite", path=path)
+    out = refuse_existing(out, force, need_dir=True)
+    partial = out.with_name(out.name + PARTIAL_SUFFIX)
+    for path, what in ((partial, "a partial recording of an earlier run (recover or remove it) "),
+                       (rawlog_path(out), "a raw log of an earlier run "), *((p, "") for p in extra)):
+        refuse_existing(path, force, what)
 
 
 # ------------------------------------------------------------------ frames to samples
@@ -680,7 +675,7 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
     injected), to the ground-truth file ``out + '.truth.toml'``. Returns the result
     and the simulated rig's final SimState (None if it could not be read).
     """
-    from model.params import paper_params, params_to_toml, write_text_atomic
+    from model.params import paper_params, params_to_toml
     from rig.simdevice import Faults
 
     params = paper_params() if params is None else params
@@ -700,8 +695,7 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
         except RuntimeError:
             state = None
     if state is not None:
-        write_text_atomic(truth_path(out), _truth_toml(state, params_toml, speed, faults, result))
-        os.chmod(truth_path(out), 0o644)
+        write_text(truth_path(out), _truth_toml(state, params_toml, speed, faults, result), force)
     return result, state
 
 
@@ -759,7 +753,5 @@ def _truth_toml(state, params_toml: str, speed: float, faults, result: Acquisiti
 
 def load_truth(path) -> dict:
     """The ground-truth file of a simulated run, as a dict (see _truth_toml)."""
-    import tomllib
-
-    return tomllib.loads(Path(path).read_text())
+    return read_toml(path, "ground-truth file")
 

@@ -12,6 +12,7 @@ from typing import Optional
 import typer
 
 from model.errors import RigError
+from model.files import refuse_existing
 
 app = typer.Typer(
     help="Lab software for the DC-motor-driven pendulum on a slider-crank.",
@@ -96,8 +97,7 @@ def simulate_cmd(
     from pipeline.data.recording import EncoderResolution, write_recording
     from pipeline.data.simulation import simulate_recording
 
-    if out.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=out)
+    refuse_existing(out, force)  # before the long computation; the writer refuses too
     p = load_params_option(params)
     u = load_profile(profile) if profile is not None else u0
     encoder = EncoderResolution(counts, counts) if counts else None
@@ -307,8 +307,7 @@ def identify_cmd(
     from model.params import save_params
     from pipeline.fit.identify import identify, load_runs, result_header, write_report
 
-    if out.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=out)
+    refuse_existing(out, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit, seed)
     start = load_params_option(init)
     recordings = load_runs(runs, config)
@@ -369,10 +368,8 @@ def diagnose_cmd(
     recordings = load_runs(runs, config)
     names = tuple(c.strip() for c in candidates.split(",")) if candidates else None
     settings = DiagnoseSettings(candidates=names, refit=refit)
-    if not force:
-        for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
-            if p.exists():
-                raise RigError("exists; pass --force to overwrite", path=p)
+    for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
+        refuse_existing(p, force)
     t0 = time.perf_counter()
     result = diagnose(recordings, start, config, settings,
                       progress=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
@@ -422,8 +419,7 @@ def compare_cmd(
     from pipeline.fit.identify import load_runs
 
     out = out if out is not None else Path(f"{run.stem}.compare.json")
-    if out.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=out)
+    refuse_existing(out, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit)
     (recording,) = load_runs([run], config)
     result = compare(recording, load_params_option(params), config, transient_s=transient)
@@ -455,10 +451,8 @@ THETA0_HELP = "Initial crank angle in rad (paper: -pi/2)."
 def _refuse_existing(paths, force: bool):
     """Refuse before any long computation if an output exists (and --force is not given)."""
     for path in paths:
-        if path is not None and Path(path).exists() and not force:
-            raise RigError("exists; pass --force to overwrite", path=path)
-        if path is not None and not Path(path).parent.is_dir():
-            raise RigError("directory does not exist", path=Path(path).parent)
+        if path is not None:
+            refuse_existing(path, force, need_dir=True)
 
 
 def _print_orbit(orbit):

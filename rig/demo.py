@@ -24,7 +24,8 @@ from typing import Callable
 
 from model.effects import CATALOGUE, effect_by_name
 from model.errors import RigError
-from model.params import Params, paper_params, save_params, write_text_atomic
+from model.files import refuse_existing, write_text
+from model.params import Params, paper_params, save_params
 from model.voltage import VoltageProfile
 
 U0_V = (-10.8, -8.0, -6.5)  # the paper's identification runs (Sect. 3)
@@ -75,8 +76,7 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
 
     out = Path(out)
     page = out / "index.html"
-    if page.exists() and not force:
-        raise RigError("exists; pass --force to run the demo again over it", path=page)
+    refuse_existing(page, force, "the page of an earlier demo ")  # the demo writes it last: a finished demo
     out.mkdir(parents=True, exist_ok=True)
     rng = random.Random(seed)
     if effect is None:
@@ -128,8 +128,8 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     clock["diagnosis"] = time.perf_counter() - t
 
     say("4/4 the report")
-    write_text_atomic(out / "truth.json", json.dumps(dict(effect=effect, values=truth), indent=2) + "\n")
-    write_text_atomic(page, _page(effect, truth, recordings, fit, report, clock, duration_s, speed, rounds))
+    write_text(out / "truth.json", json.dumps(dict(effect=effect, values=truth), indent=2) + "\n", force=True)
+    write_text(page, _page(effect, truth, recordings, fit, report, clock, duration_s, speed, rounds), force)
     say(f"    {page}")
     return DemoResult(effect, truth, recordings, identified, report, page, clock)
 

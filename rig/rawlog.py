@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from model.errors import RigError
+from model.files import refuse_existing
 
 MAGIC = b"PENDULUM-RIG RAWLOG 1\n"
 HEADER, CHUNK, EVENT = 1, 2, 3
@@ -46,12 +47,12 @@ class RawLogWriter:
 
         self.path = Path(path)
         self._clock = clock or time.monotonic
+        refuse_existing(self.path, force, "a raw log of an earlier run ")
+        # Appended to in place, not atomic_path: what was written before a kill must stay
+        # under this name. O_EXCL still refuses a file that appeared since the check.
         flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | (os.O_TRUNC if force else os.O_EXCL)
         try:
             self._fd = os.open(self.path, flags, 0o644)
-        except FileExistsError:
-            raise RigError("a raw log of an earlier run exists; use --force (force=True) to overwrite",
-                           path=self.path) from None
         except OSError as exc:
             raise RigError(f"cannot create the raw log: {exc.strerror}", path=self.path) from None
         self._write(MAGIC)

@@ -15,11 +15,10 @@ every acquired recording's are.
 """
 from __future__ import annotations
 
-import tomllib
-
 import numpy as np
 
 from model.errors import RigError
+from model.files import parse_toml
 from pipeline.data.recording import Recording
 from rig.config import EncoderAxis
 from rig.protocol import encode_reply
@@ -31,8 +30,8 @@ DEFAULT_TICK_HZ = 1_000_000
 def recorded_tick_hz(rec: Recording) -> int:
     """The device clock of an acquired recording (its ``devices`` metadata), else 1 MHz."""
     try:
-        return int(tomllib.loads(rec.meta.devices)["encoder"]["tick_hz"])
-    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
+        return int(parse_toml(rec.meta.devices)["encoder"]["tick_hz"])
+    except (RigError, KeyError, TypeError, ValueError):
         return DEFAULT_TICK_HZ
 
 

@@ -407,7 +407,7 @@ def test_an_existing_output_is_not_overwritten_without_force(tmp_path):
     out.write_bytes(b"precious")
     with sim_rig(speed=4.0) as sim:
         cfg = rig_cfg(sim)
-        with pytest.raises(RigError, match="exists; use --force"):
+        with pytest.raises(RigError, match="exists; pass --force"):
             acquire(cfg, VoltageProfile.step(-6.0), 0.5, out)
         assert out.read_bytes() == b"precious" and sim.supply.commands == []
         rawlog_path(out).write_bytes(b"an old raw log")

@@ -11,7 +11,8 @@ unwrapped, the commanded voltage in V), optional raw encoder counts, and a
 - :func:`import_csv` / :func:`export_csv`: the columns ``time_s,theta_rad,phi_rad,voltage_V``.
 
 Every writer writes to a temporary file in the target's directory and renames
-it when complete, and refuses to overwrite an existing file unless ``force``.
+it when complete (``model.files``), and refuses to overwrite an existing file
+unless ``force``.
 Anything wrong with a file is a :class:`RigError` naming the file and the field.
 """
 from __future__ import annotations
@@ -19,8 +20,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -29,6 +28,7 @@ import h5py
 import numpy as np
 
 from model.errors import RigError
+from model.files import atomic_path, publish, read_toml, refuse_existing
 
 FORMAT = "pendulum-rig recording"
 FORMAT_VERSION = "1.0"
@@ -56,11 +56,9 @@ def software_version() -> str:
     except metadata.PackageNotFoundError:
         pass
     try:
-        import tomllib
-
         pyproject = Path(__file__).resolve().parents[2] / "pyproject.toml"
-        return tomllib.loads(pyproject.read_text())["project"]["version"] + "+uninstalled"
-    except (OSError, KeyError, ValueError):
+        return read_toml(pyproject)["project"]["version"] + "+uninstalled"
+    except (RigError, KeyError, TypeError):
         return "unknown"
 
 
@@ -391,62 +389,22 @@ def read_recording(path) -> Recording:
         raise _with_path(exc, path) from None
 
 
-def _new_file(path: Path, force: bool, what: str = "") -> None:
-    if path.exists() and not force:
-        raise RigError(f"{what}exists; use --force (force=True) to overwrite", path=path)
-
-
-def _publish(tmp: Path, path: Path, force: bool) -> None:
-    """Move a finished file into place: atomically, and never over an existing file unless force."""
-    if force:
-        os.replace(tmp, path)
-        return
-    try:
-        os.link(tmp, path)  # fails if path exists: no window between check and rename
-    except FileExistsError:
-        raise RigError("exists; use --force (force=True) to overwrite", path=path) from None
-    except OSError:  # file systems without hard links
-        _new_file(path, force)
-        os.rename(tmp, path)
-        return
-    os.unlink(tmp)
-
-
-def _temp_beside(path: Path) -> Path:
-    """A fresh temporary file in path's directory, so that renaming it over path is atomic."""
-    try:
-        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise RigError(f"cannot write in this directory: {exc.strerror}", path=path) from None
-    os.close(fd)
-    return Path(name)
-
-
 def write_recording(path, rec: Recording, *, force: bool = False) -> Path:
     """Write a whole recording to path (via a temporary file and a rename); returns path.
 
     Refuses an existing file unless force. The metadata are written as given.
     """
-    path = Path(path)
-    _new_file(path, force)
-    if not path.parent.is_dir():
-        raise RigError("directory does not exist", path=path.parent)
-    tmp = _temp_beside(path)
-    try:
-        with h5py.File(tmp, "w", libver=_LIBVER) as f:
-            _write_attrs(f, rec.meta)
-            for name in SERIES:
-                f.create_dataset(name, data=getattr(rec, name), dtype=np.float64)
-            if rec.theta_counts is not None:
-                for name in COUNTS:
-                    f.create_dataset(name, data=getattr(rec, name), dtype=np.int64)
-            f.create_dataset("n_samples", data=np.int64(len(rec)))
-            if rec.meta.stats is not None:
-                f.create_dataset("acquisition_stats", data=_stats_record(rec.meta.stats))
-        _publish(tmp, path, force)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    with atomic_path(path, force, mkdir=False) as tmp, h5py.File(tmp, "w", libver=_LIBVER) as f:
+        _write_attrs(f, rec.meta)
+        for name in SERIES:
+            f.create_dataset(name, data=getattr(rec, name), dtype=np.float64)
+        if rec.theta_counts is not None:
+            for name in COUNTS:
+                f.create_dataset(name, data=getattr(rec, name), dtype=np.int64)
+        f.create_dataset("n_samples", data=np.int64(len(rec)))
+        if rec.meta.stats is not None:
+            f.create_dataset("acquisition_stats", data=_stats_record(rec.meta.stats))
+    return Path(path)
 
 
 # ----------------------------------------------------------------------------- incremental writing
@@ -477,8 +435,10 @@ class RecordingWriter:
         """
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
-        _new_file(self.path, force)
-        _new_file(self.partial_path, force, "a partial recording of an earlier run (recover or remove it) ")
+        # Not atomic_path: the samples must be on disk under a name that recovery
+        # knows (<path>.partial, docs/format.md) while the run goes on.
+        refuse_existing(self.path, force)
+        refuse_existing(self.partial_path, force, "a partial recording of an earlier run (recover or remove it) ")
         if not self.path.parent.is_dir():
             raise RigError("directory does not exist", path=self.path.parent)
         if counts and meta.encoder is None:
@@ -579,7 +539,7 @@ class RecordingWriter:
             if voltage_profile is not None:
                 f.attrs["voltage_profile"] = voltage_profile
         try:
-            _publish(self.partial_path, self.path, self.force)
+            publish(self.partial_path, self.path, self.force)
         except RigError as exc:
             raise RigError(f"{exc.reason}; the recording is kept in {self.partial_path}", path=self.path) from None
         return self.path
@@ -664,18 +624,9 @@ def export_csv(rec: Recording, csv_path, *, force: bool = False) -> Path:
     Values are written to full precision, so import_csv reads back the same
     numbers. Metadata and encoder counts stay in the HDF5 file.
     """
-    csv_path = Path(csv_path)
-    _new_file(csv_path, force)
-    if not csv_path.parent.is_dir():
-        raise RigError("directory does not exist", path=csv_path.parent)
-    tmp = _temp_beside(csv_path)
-    try:
-        with open(tmp, "w", newline="", encoding="utf-8") as handle:
-            handle.write(",".join(CSV_COLUMNS) + "\n")
-            # repr of a Python float is the shortest text that reads back to the same float.
-            series = [getattr(rec, name).tolist() for name in CSV_COLUMNS]
-            handle.writelines(f"{t!r},{a!r},{b!r},{u!r}\n" for t, a, b, u in zip(*series))
-        _publish(tmp, csv_path, force)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return csv_path
+    with atomic_path(csv_path, force, mkdir=False) as tmp, open(tmp, "w", newline="", encoding="utf-8") as handle:
+        handle.write(",".join(CSV_COLUMNS) + "\n")
+        # repr of a Python float is the shortest text that reads back to the same float.
+        series = [getattr(rec, name).tolist() for name in CSV_COLUMNS]
+        handle.writelines(f"{t!r},{a!r},{b!r},{u!r}\n" for t, a, b, u in zip(*series))
+    return Path(csv_path)

@@ -940,7 +940,8 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     """
     import json
 
-    from model.params import save_params, write_text_atomic
+    from model.files import write_text
+    from model.params import save_params
     from pipeline.diagnosis import plots as dp
 
     out = Path(directory)
@@ -966,7 +967,7 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     dp.plot_models(out / "models.png", d, d.runs, d.baseline_series, d.extended_series, force=True)
     dp.plot_leftovers(out / "leftovers.png", d, d.baseline_leftovers, force=True)
     data = report_json(d, str(params_path))
-    write_text_atomic(json_path, json.dumps(data, indent=2, default=str) + "\n")
+    write_text(json_path, json.dumps(data, indent=2, default=str) + "\n", force=True)
     return data
 
 

@@ -34,7 +34,8 @@ from scipy import signal, stats
 
 from model.errors import RigError
 from model.integrate import simulate_batch
-from model.params import Params, write_text_atomic
+from model.files import write_text
+from model.params import Params
 from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
 from pipeline.fit.config import FitConfig
 from pipeline.fit.objective import run_integral
@@ -265,11 +266,7 @@ def _speed_after(t, theta, transient_s):
 
 def save_comparison(result: Comparison, path, *, force: bool = False) -> Path:
     """The comparison's numbers as JSON (atomic; no overwrite without force)."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=path)
-    write_text_atomic(path, json.dumps(result.summary(), indent=2, default=_json_default) + "\n")
-    return path
+    return write_text(path, json.dumps(result.summary(), indent=2, default=_json_default) + "\n", force)
 
 
 def _json_default(o):

@@ -21,7 +21,8 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections, simulate
-from model.params import Params, write_text_atomic
+from model.files import write_text
+from model.params import Params
 from pipeline.dynamics.chaos import phi_on_circle
 from pipeline.dynamics.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
                              power_spectrum)
@@ -253,10 +254,4 @@ def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int 
 
 def write_orbit_json(orbit: SteadyOrbit, path, *, force: bool = False):
     """Write :meth:`SteadyOrbit.summary` as JSON, atomically; refuses to overwrite without force."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=path)
-    if not path.parent.is_dir():
-        raise RigError("directory does not exist", path=path.parent)
-    write_text_atomic(path, json.dumps(orbit.summary(), indent=2) + "\n")
-    return path
+    return write_text(path, json.dumps(orbit.summary(), indent=2) + "\n", force, mkdir=False)

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 from model.errors import RigError
+from model.files import atomic_path
 from model.integrate import Sections
 from model.params import params_from_mapping, params_to_toml
 from pipeline.dynamics.bifurcation import (Coexistence, Join, ParameterMap, Sweep, SweepPoint,
@@ -26,26 +25,6 @@ from pipeline.data.recording import software_version, utc_now
 FORMAT = "pendulum-rig sweep"
 FORMAT_VERSION = "1.0"
 _STR = h5py.string_dtype()
-
-
-def _check_target(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise RigError("exists; pass --force (force=True) to overwrite", path=path)
-    if not path.parent.is_dir():
-        raise RigError("directory does not exist", path=path.parent)
-
-
-def _atomic(path: Path, write) -> Path:
-    """Call write(tmp_path), then rename tmp_path to path; no half-written file is ever left."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _root_attrs(f, kind):
@@ -170,15 +149,10 @@ def _open_checked(path: Path, kind: str):
 
 def write_sweep(path, sweep: Sweep, *, force: bool = False) -> Path:
     """One sweep as HDF5: the table, the section points, the joins, what coexists."""
-    path = Path(path)
-    _check_target(path, force)
-
-    def write(tmp):
-        with h5py.File(tmp, "w") as f:
-            _root_attrs(f, "sweep")
-            _write_group(f.create_group("sweep"), sweep)
-
-    return _atomic(path, write)
+    with atomic_path(path, force, mkdir=False) as tmp, h5py.File(tmp, "w") as f:
+        _root_attrs(f, "sweep")
+        _write_group(f.create_group("sweep"), sweep)
+    return Path(path)
 
 
 def read_sweep(path) -> Sweep:
@@ -190,22 +164,17 @@ def read_sweep(path) -> Sweep:
 
 def write_map(path, pmap: ParameterMap, *, force: bool = False) -> Path:
     """A parameter map as HDF5: one sweep group per value of the second parameter."""
-    path = Path(path)
-    _check_target(path, force)
-
-    def write(tmp):
-        with h5py.File(tmp, "w") as f:
-            _root_attrs(f, "map")
-            f.attrs["name"] = pmap.name
-            f.attrs["unit"] = pmap.unit
-            f.attrs["simulated_s"] = np.float64(pmap.simulated_s)
-            f.attrs["wall_s"] = np.float64(pmap.wall_s)
-            f["values"] = pmap.values
-            rows = f.create_group("rows")
-            for i, sw in enumerate(pmap.sweeps):
-                _write_group(rows.create_group(str(i)), sw)
-
-    return _atomic(path, write)
+    with atomic_path(path, force, mkdir=False) as tmp, h5py.File(tmp, "w") as f:
+        _root_attrs(f, "map")
+        f.attrs["name"] = pmap.name
+        f.attrs["unit"] = pmap.unit
+        f.attrs["simulated_s"] = np.float64(pmap.simulated_s)
+        f.attrs["wall_s"] = np.float64(pmap.wall_s)
+        f["values"] = pmap.values
+        rows = f.create_group("rows")
+        for i, sw in enumerate(pmap.sweeps):
+            _write_group(rows.create_group(str(i)), sw)
+    return Path(path)
 
 
 def read_map(path) -> ParameterMap:
@@ -220,6 +189,6 @@ def read_map(path) -> ParameterMap:
 
 def write_table_csv(path, table, *, force: bool = False) -> Path:
     """A pandas DataFrame as CSV (no index), atomically."""
-    path = Path(path)
-    _check_target(path, force)
-    return _atomic(path, lambda tmp: table.to_csv(tmp, index=False))
+    with atomic_path(path, force, mkdir=False) as tmp:
+        table.to_csv(tmp, index=False)
+    return Path(path)

@@ -958,7 +958,7 @@ def fit_series(runs: Sequence[Run], params: Params, config: FitConfig) -> list[t
 
 def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, force: bool = False) -> list[Path]:
     """Fig. 2 (fit.png), Fig. 3 (restarts.png) and the numbers (identify.json) in ``directory``."""
-    from model.params import write_text_atomic
+    from model.files import write_text
     from pipeline.fit.plots import plot_fit, plot_restart_history
 
     d = Path(directory)
@@ -971,5 +971,5 @@ def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, forc
                     title=f"simulation (red) over recording (green), F_O = {result.f:.3g}"),
            plot_restart_history(d / "restarts.png", [(s.stage.name, *s.history) for s in result.stages],
                                 force=force)]
-    write_text_atomic(json_path, json.dumps(result_summary(result), indent=2) + "\n")
+    write_text(json_path, json.dumps(result_summary(result), indent=2) + "\n", force=True)
     return out + [json_path]
