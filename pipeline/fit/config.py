@@ -16,14 +16,13 @@ itself is :class:`pipeline.fit.bootstrap_restart.ParamSpec`.
 """
 from __future__ import annotations
 
-import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Mapping, Sequence
 
 from model.effects import effect_by_name
 from model.errors import RigError
+from model.files import FINITE, NON_NEGATIVE, POSITIVE, REQUIRED, Table, read_toml
 from model.params import NAMES, SYMBOLS, Params
 from pipeline.fit.bootstrap_restart import ParamSpec, RestartSettings
 
@@ -205,188 +204,125 @@ def paper_fit_config() -> FitConfig:
 
 def load_fit_config(path) -> FitConfig:
     """Read a fit config; every error names the file and the key."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigError("no such fit config", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RigError(f"cannot read: {exc}", path=path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigError(f"not valid TOML ({exc})", path=path) from None
-    return fit_config_from_mapping(data, path)
+    return fit_config_from_mapping(read_toml(path, "fit config"), path)
+
+
+_ROOT_TABLES = ("params", "objective", "simulation", "restart", "stage", "sensitivity", "polish")
+_BOUND_KEYS = ("lower", "upper", "scale", "typical")
+_RESTART_KEYS = ("n_rounds", "maxiter_full", "maxiter_boot", "seed", "simplex_step", "xatol", "fatol")
+_STAGE_KEYS = ("name", "duration_s", "n_rounds", "maxiter_full", "maxiter_boot", "seed")
+_SCALE = (lambda v: v in ("log", "linear"), 'must be "log" or "linear"')
 
 
 def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
     """A FitConfig from a parsed TOML mapping (see configs/fit.toml for the layout)."""
-    src = "" if path is None else str(path)
-
-    def bad(key, reason):
-        raise RigError(reason, path=path, field=key)
-
-    _known(data, {"params", "objective", "simulation", "restart", "stage", "sensitivity", "polish"}, "", bad)
-    params = _table(data, "params", bad, required=True)
-    _known(params, {"held", "fitted"}, "params.", bad)
-    held = params.get("held", [])
-    if not isinstance(held, list) or not all(isinstance(h, str) for h in held):
-        bad("params.held", "must be a list of parameter names")
+    root = Table(dict(data), path=path).only(_ROOT_TABLES, what="table")
+    params = root.table("params", ("held", "fitted"))
+    held = params.get("held", list, [])
     for h in held:
+        if not isinstance(h, str):
+            raise params.error("held", f"must be a list of parameter names, got {h!r}")
         if h not in SYMBOLS:
-            bad("params.held", f"{h!r} is not a symbol of the paper (known: {', '.join(NAMES)})")
-    fitted_table = _table(params, "fitted", bad, required=True, prefix="params.")
-    fitted = []
-    for name, spec in _flatten_fitted(fitted_table):
-        key = f"params.fitted.{name}"
-        try:
-            effect, sym = split_name(name)
-        except RigError as exc:
-            bad(key, exc.reason)
-        if not isinstance(spec, Mapping):
-            bad(key, "must be a table {lower = ..., upper = ..., scale = ...}")
-        _known(spec, {"lower", "upper", "scale", "typical"}, key + ".", bad)
-        if effect is None:
-            for req in ("lower", "upper"):
-                if req not in spec:
-                    bad(f"{key}.{req}", f"missing: the bounds of {sym} in {SYMBOLS[sym].unit}")
-            default = dict(scale="log")
-        else:
-            ep = effect_by_name(effect).param(sym)
-            default = dict(lower=ep.lower, upper=ep.upper, scale=ep.scale)
-        values = {**default, **spec}
-        lower = _number(values["lower"], f"{key}.lower", bad)
-        upper = _number(values["upper"], f"{key}.upper", bad)
-        if values["scale"] not in ("log", "linear"):
-            bad(f"{key}.scale", f"must be \"log\" or \"linear\", got {values['scale']!r}")
-        typical = None if values.get("typical") is None else _number(values["typical"], f"{key}.typical", bad)
-        if not lower < upper:
-            bad(key, f"lower bound {lower} must be below upper bound {upper} (hold the parameter instead)")
-        if values["scale"] == "log" and not lower >= 0.0:
-            bad(f"{key}.lower", f"a log-scaled parameter is positive; lower bound {lower} < 0")
-        if effect is not None:
-            ep = effect_by_name(effect).param(sym)
-            if lower < ep.lower or upper > ep.upper:
-                bad(key, f"bounds [{lower}, {upper}] reach outside what the model accepts for it "
-                         f"[{ep.lower}, {ep.upper}] {ep.unit}")
-        elif SYMBOLS[sym].rule == "positive" and lower <= 0.0 and values["scale"] == "linear":
-            bad(f"{key}.lower", f"{sym} must be positive; its lower bound must be > 0")
-        fitted.append(FittedParam(name, lower, upper, values["scale"], typical))
+            raise params.error("held", f"{h!r} is not a symbol of the paper (known: {', '.join(NAMES)})")
+    fitted = [_fitted_param(*entry) for entry in _fitted_specs(params.table("fitted"))]
     names = [f.name for f in fitted]
-    dup = {n for n in names if names.count(n) > 1}
+    dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
-        bad("params.fitted", f"fitted twice: {', '.join(sorted(dup))}")
+        raise params.error("fitted", f"fitted twice: {', '.join(dup)}")
     both = sorted(set(names) & set(held))
     if both:
-        bad("params.held", f"{both[0]} is both fitted and held")
+        raise params.error("held", f"{both[0]} is both fitted and held")
     missing = [n for n in NAMES if n not in names and n not in held]
     if missing:
-        bad("params", f"{missing[0]} is neither fitted nor held: list every symbol of the paper in one of "
-                      "params.held or params.fitted")
+        raise root.error("params", f"{missing[0]} is neither fitted nor held: list every symbol of the paper in "
+                                   "one of params.held or params.fitted")
     if not fitted:
-        bad("params.fitted", "nothing to fit")
+        raise params.error("fitted", "nothing to fit")
 
-    obj = _table(data, "objective", bad)
-    _known(obj, {"w_phi", "w_omega", "T_f_s", "step_rad"}, "objective.", bad)
-    sim = _table(data, "simulation", bad)
-    _known(sim, {"rtol", "atol", "margin", "max_steps_per_s"}, "simulation.", bad)
-    sens = _table(data, "sensitivity", bad)
-    _known(sens, {"rtol", "step", "rse_limit"}, "sensitivity.", bad)
-    pol = _table(data, "polish", bad)
-    _known(pol, {"max_evaluations"}, "polish.", bad)
-    polish_n = pol.get("max_evaluations", 100)
-    if isinstance(polish_n, bool) or not isinstance(polish_n, int) or polish_n < 0:
-        bad("polish.max_evaluations", f"must be a non-negative integer, got {polish_n!r}")
-    restart = _table(data, "restart", bad)
-    base_restart = _restart(restart, RestartSettings(), "restart.", bad)
-
-    stages_raw = data.get("stage", [{"name": "whole run"}])
-    if not isinstance(stages_raw, list) or not stages_raw or not all(isinstance(s, Mapping) for s in stages_raw):
-        bad("stage", "must be one or more [[stage]] tables")
-    stages = []
-    for i, s in enumerate(stages_raw):
-        key = f"stage[{i}]"
-        _known(s, {"name", "duration_s", "n_rounds", "maxiter_full", "maxiter_boot", "seed"}, key + ".", bad)
-        name = s.get("name", f"stage {i + 1}")
-        if not isinstance(name, str):
-            bad(f"{key}.name", "must be text")
-        duration = s.get("duration_s")
-        if duration is not None:
-            duration = _positive(duration, f"{key}.duration_s", bad)
-        stages.append(Stage(name, duration, _restart(s, base_restart, key + ".", bad)))
+    obj = root.table("objective", ("w_phi", "w_omega", "T_f_s", "step_rad"), required=False)
+    sim = root.table("simulation", ("rtol", "atol", "margin", "max_steps_per_s"), required=False)
+    sens = root.table("sensitivity", ("rtol", "step", "rse_limit"), required=False)
+    pol = root.table("polish", ("max_evaluations",), required=False)
+    base_restart = _restart(root.table("restart", _RESTART_KEYS, required=False), RestartSettings())
+    stage_tables = root.tables("stage", _STAGE_KEYS, required=False) or [Table({"name": "whole run"}, "stage[0]", path)]
+    stages = [Stage(t.get("name", str, f"stage {i + 1}"), t.get("duration_s", float, None, check=POSITIVE),
+                    _restart(t, base_restart)) for i, t in enumerate(stage_tables)]
     for a, b in zip(stages, stages[1:]):
         if a.duration_s is None:
-            bad("stage", f"stage {a.name!r} already uses the whole runs; it must be the last")
+            raise root.error("stage", f"stage {a.name!r} already uses the whole runs; it must be the last")
         if b.duration_s is not None and b.duration_s < a.duration_s:
-            bad("stage", "stages must not get shorter")
+            raise root.error("stage", "stages must not get shorter")
 
-    def pos(table, key, prefix, default):
-        return _positive(table.get(key, default), prefix + key, bad)
-
-    margin = _number(sim.get("margin", 0.2), "simulation.margin", bad)
-    if margin < 0:
-        bad("simulation.margin", f"must be >= 0, got {margin}")
     return FitConfig(
         fitted=tuple(fitted), held=tuple(held), stages=tuple(stages),
-        w_phi=pos(obj, "w_phi", "objective.", 1.0), w_omega=pos(obj, "w_omega", "objective.", 1.0),
-        T_f_s=pos(obj, "T_f_s", "objective.", 0.1), step_rad=pos(obj, "step_rad", "objective.", 0.01),
-        rtol=pos(sim, "rtol", "simulation.", 1e-8), atol=pos(sim, "atol", "simulation.", 1e-8), margin=margin,
-        max_steps_per_s=pos(sim, "max_steps_per_s", "simulation.", 5000.0),
-        sens_rtol=pos(sens, "rtol", "sensitivity.", 1e-10), sens_step=pos(sens, "step", "sensitivity.", 1e-3),
-        rse_limit=pos(sens, "rse_limit", "sensitivity.", 0.1), polish_evaluations=polish_n, source=src)
+        w_phi=obj.get("w_phi", float, 1.0, check=POSITIVE), w_omega=obj.get("w_omega", float, 1.0, check=POSITIVE),
+        T_f_s=obj.get("T_f_s", float, 0.1, check=POSITIVE), step_rad=obj.get("step_rad", float, 0.01, check=POSITIVE),
+        rtol=sim.get("rtol", float, 1e-8, check=POSITIVE), atol=sim.get("atol", float, 1e-8, check=POSITIVE),
+        margin=sim.get("margin", float, 0.2, check=NON_NEGATIVE),
+        max_steps_per_s=sim.get("max_steps_per_s", float, 5000.0, check=POSITIVE),
+        sens_rtol=sens.get("rtol", float, 1e-10, check=POSITIVE),
+        sens_step=sens.get("step", float, 1e-3, check=POSITIVE),
+        rse_limit=sens.get("rse_limit", float, 0.1, check=POSITIVE),
+        polish_evaluations=pol.get("max_evaluations", int, 100, check=NON_NEGATIVE),
+        source="" if path is None else str(path))
 
 
-def _flatten_fitted(table: Mapping):
-    """(name, spec) pairs; ``[params.fitted.effects.air-drag.c_a]`` and a quoted
-    ``"effects.air-drag.c_a"`` key both name the effect parameter."""
-    for name, spec in table.items():
-        if name == "effects" and isinstance(spec, Mapping):
-            for effect, params in spec.items():
-                if not isinstance(params, Mapping):
-                    raise RigError("must be a table of the effect's parameters", field=f"params.fitted.effects.{effect}")
-                for key, sub in params.items():
-                    yield f"{EFFECT_PREFIX}{effect}.{key}", sub
+def _fitted_specs(fitted: Table) -> list[tuple[str, Table, str]]:
+    """(name, table, key) of each entry of ``[params.fitted]``: its spec is ``table``'s ``key``.
+
+    ``[params.fitted.effects.air-drag]`` ``c_a = ...`` and a quoted ``"effects.air-drag.c_a" = ...``
+    both name the effect parameter ``effects.air-drag.c_a`` (and both have that dotted field).
+    """
+    out = []
+    for key in fitted.keys():
+        if key == "effects" and isinstance(fitted.data[key], Mapping):
+            effects = fitted.table("effects")
+            for effect in effects.keys():
+                owner = effects.table(effect)
+                out += [(f"{EFFECT_PREFIX}{effect}.{k}", owner, k) for k in owner.keys()]
         else:
-            yield name, spec
+            out.append((key, fitted, key))
+    return out
 
 
-def _table(data, key, bad, required=False, prefix=""):
-    if key not in data:
-        if required:
-            bad(prefix + key, "missing table")
-        return {}
-    value = data[key]
-    if not isinstance(value, Mapping):
-        bad(prefix + key, "must be a table")
-    return value
-
-
-def _known(table, keys, prefix, bad):
-    for k in table:
-        if k not in keys:
-            bad(prefix + k, f"unknown key (known: {', '.join(sorted(keys))})")
-
-
-def _number(value, key, bad) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        bad(key, f"must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _positive(value, key, bad) -> float:
-    v = _number(value, key, bad)
-    if not v > 0:
-        bad(key, f"must be positive, got {value!r}")
-    return v
-
-
-def _restart(table, base: RestartSettings, prefix, bad) -> RestartSettings:
-    keys = {"n_rounds", "maxiter_full", "maxiter_boot", "seed", "simplex_step", "xatol", "fatol"}
-    changes = {k: table[k] for k in keys if k in table}
-    if prefix == "restart.":
-        _known(table, keys, prefix, bad)
+def _fitted_param(name: str, owner: Table, key: str) -> FittedParam:
+    """The bounds of one fitted parameter, ``owner``'s ``key``; an effect's default to the catalogue's."""
     try:
-        return replace(base, **changes)
+        effect, sym = split_name(name)
     except RigError as exc:
-        bad(prefix + (exc.field or ""), exc.reason)
+        raise owner.error(key, exc.reason) from None
+    spec = owner.table(key, _BOUND_KEYS)
+    if effect is None:
+        ep = None
+        for req in ("lower", "upper"):
+            if req not in spec:
+                raise spec.error(req, f"missing: the bounds of {sym} in {SYMBOLS[sym].unit}")
+        defaults = (REQUIRED, REQUIRED, "log")
+    else:
+        ep = effect_by_name(effect).param(sym)
+        defaults = (ep.lower, ep.upper, ep.scale)
+    lower = spec.get("lower", float, defaults[0], check=FINITE)
+    upper = spec.get("upper", float, defaults[1], check=FINITE)
+    scale = spec.get("scale", str, defaults[2], check=_SCALE)
+    typical = spec.get("typical", float, None, check=FINITE)
+    if not lower < upper:
+        raise owner.error(key, f"lower bound {lower} must be below upper bound {upper} (hold the parameter instead)")
+    if scale == "log" and not lower >= 0.0:
+        raise spec.error("lower", f"a log-scaled parameter is positive; lower bound {lower} < 0")
+    if ep is not None and (lower < ep.lower or upper > ep.upper):
+        raise owner.error(key, f"bounds [{lower}, {upper}] reach outside what the model accepts for it "
+                               f"[{ep.lower}, {ep.upper}] {ep.unit}")
+    if ep is None and SYMBOLS[sym].rule == "positive" and lower <= 0.0 and scale == "linear":
+        raise spec.error("lower", f"{sym} must be positive; its lower bound must be > 0")
+    return FittedParam(name, lower, upper, scale, typical)
+
+
+def _restart(t: Table, base: RestartSettings) -> RestartSettings:
+    """``base`` with the restart settings given in table ``t`` (``[restart]`` or a ``[[stage]]``)."""
+    try:
+        return replace(base, **{k: t.data[k] for k in _RESTART_KEYS if k in t})
+    except RigError as exc:
+        raise t.error(exc.field or "", exc.reason) from None
 
 
 __all__ = ["FitConfig", "FittedParam", "Stage", "PAPER_HELD", "load_fit_config", "paper_fit_config",
