@@ -140,6 +140,20 @@ def test_layout_is_documented(tmp_path):
         assert f"`{name}`" in doc, name
 
 
+def test_to_pandas_is_indexed_by_time_with_units_in_the_column_names(tmp_path):
+    rec = read_recording(write_recording(tmp_path / "run.h5", random_recording(n=50, seed=3)))
+    df = rec.to_pandas()
+    assert df.index.name == "time_s" and list(df.columns) == ["theta_rad", "phi_rad", "voltage_V", "theta_counts",
+                                                               "phi_counts"]
+    assert np.array_equal(df.index.to_numpy(), rec.time_s) and len(df) == 50
+    for name in df.columns:
+        assert np.array_equal(df[name].to_numpy(), getattr(rec, name), equal_nan=False), name
+    assert df["theta_counts"].dtype == np.int64 and df["phi_rad"].dtype == np.float64
+    assert np.signbit(df["phi_rad"].to_numpy()[0])  # -0.0 survives: the values are the recording's, bit for bit
+    plain = random_recording(n=5, counts=False, encoder=None).to_pandas()
+    assert list(plain.columns) == ["theta_rad", "phi_rad", "voltage_V"]
+
+
 # ----------------------------------------------------------------------------- refused HDF5 files
 
 

@@ -9,6 +9,7 @@ unwrapped, the commanded voltage in V), optional raw encoder counts, and a
 - :class:`RecordingWriter`: incremental writing for acquisition; survives SIGKILL
   with everything up to the last :meth:`RecordingWriter.flush`.
 - :func:`import_csv` / :func:`export_csv`: the columns ``time_s,theta_rad,phi_rad,voltage_V``.
+- :meth:`Recording.to_pandas`: the samples as a DataFrame indexed by ``time_s``.
 
 Every writer writes to a temporary file in the target's directory and renames
 it when complete (``model.files``), and refuses to overwrite an existing file
@@ -219,6 +220,19 @@ class Recording:
 
     def __len__(self) -> int:
         return len(self.time_s)
+
+    def to_pandas(self):
+        """The samples as a pandas DataFrame indexed by ``time_s`` (s).
+
+        Columns, the unit in each name: ``theta_rad``, ``phi_rad``, ``voltage_V``,
+        and ``theta_counts``, ``phi_counts`` (int64) if the recording has counts.
+        The metadata stay on the Recording.
+        """
+        import pandas as pd
+
+        names = SERIES[1:] + (COUNTS if self.theta_counts is not None else ())
+        return pd.DataFrame({name: getattr(self, name) for name in names},
+                            index=pd.Index(self.time_s, name="time_s"))
 
 
 def _float_series(values, name: str) -> np.ndarray:
