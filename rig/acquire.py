@@ -655,6 +655,7 @@ def recover(rawlog, out=None, *, force: bool = False) -> RecoverResult:
             raise RigError(f"cannot name the recording: the raw log's name does not end in {RAW_SUFFIX!r};"
                            " give --out", path=rawlog)
         out = rawlog.with_name(rawlog.name[: -len(RAW_SUFFIX)])
+    refuse_existing(out, force)  # before reading a log of maybe hours; the writer refuses too
     rec, ended, torn = recording_from_rawlog(rawlog)
     path = write_recording(out, rec, force=force)
     return RecoverResult(path, rec.meta.status, len(rec), rec.meta.stats, ended, torn)

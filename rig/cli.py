@@ -363,13 +363,13 @@ def diagnose_cmd(
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
     from pipeline.fit.identify import load_runs
 
+    for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
+        refuse_existing(p, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit, None)
     start = load_params_option(params)
     recordings = load_runs(runs, config)
     names = tuple(c.strip() for c in candidates.split(",")) if candidates else None
     settings = DiagnoseSettings(candidates=names, refit=refit)
-    for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
-        refuse_existing(p, force)
     t0 = time.perf_counter()
     result = diagnose(recordings, start, config, settings,
                       progress=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
