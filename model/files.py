@@ -3,7 +3,9 @@
 Every layer writes its outputs through :func:`atomic_path` (or
 :func:`write_text` / :func:`write_bytes`), so a reader never sees a half
 file and an existing file is never replaced without ``force`` (``--force`` on
-the command line). Every TOML input (parameter sets, profiles, the fit and rig
+the command line); a writer that must name its own temporary file (the live
+recording's ``.partial``) checks with :func:`refuse_existing` and ends with
+:func:`publish`. Every TOML input (parameter sets, profiles, the fit and rig
 configurations) is read by :func:`read_toml` and checked through
 :class:`Table`, so a bad value is reported the same way everywhere: the file,
 the dotted key, what is wrong.
