@@ -25,7 +25,7 @@ from typing import Callable
 from model.effects import CATALOGUE, effect_by_name
 from model.errors import RigError
 from model.files import refuse_existing, write_text
-from model.params import Params, paper_params, save_params
+from model.params import paper_params, save_params
 from model.voltage import VoltageProfile
 
 U0_V = (-10.8, -8.0, -6.5)  # the paper's identification runs (Sect. 3)
