@@ -958,7 +958,7 @@ def fit_series(runs: Sequence[Run], params: Params, config: FitConfig) -> list[t
 
 def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, force: bool = False) -> list[Path]:
     """Fig. 2 (fit.png), Fig. 3 (restarts.png) and the numbers (identify.json) in ``directory``."""
-    from model.params import write_text_atomic
+    from model.files import write_text
     from pipeline.data.figures import save_figure
     from pipeline.fit.plots import plot_fit, plot_restart_history
 
@@ -973,5 +973,5 @@ def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, forc
                        d / "fit.png", force),
            save_figure(plot_restart_history([(s.stage.name, *s.history) for s in result.stages]),
                        d / "restarts.png", force)]
-    write_text_atomic(json_path, json.dumps(result_summary(result), indent=2) + "\n")
+    write_text(json_path, json.dumps(result_summary(result), indent=2) + "\n", force=True)
     return out + [json_path]
