@@ -323,3 +323,14 @@ def angle_series(t_s, theta_rad, phi_rad, *, T_f_s: float = DEFAULT_T_F_S,
     return AngleSeries(theta_rad=grid, t_s=out_t, phi_rad=out_phi, omega_f_rad_s=out_om,
                        step_rad=float(step_rad), theta0_rad=theta0, direction=int(direction),
                        n_reached=int(n_reached))
+
+
+def wrap_angle(angle_rad, center_rad: float = 0.0):
+    """Angle on the circle, in (center - pi, center + pi] rad.
+
+    Use it for phi before the test: when the pendulum turns over, an
+    unwrapped phi drifts by multiples of 2 pi and the drift alone makes
+    ``M_c`` grow, which reads as chaos.
+    """
+    a = np.asarray(angle_rad, dtype=float)
+    return center_rad + np.pi - np.mod(center_rad + np.pi - a, 2 * np.pi)

@@ -28,6 +28,7 @@ import numpy as np
 from scipy import fft as sfft
 
 from model.errors import RigError
+from pipeline.data.signals import wrap_angle  # noqa: F401  (part of the 0-1 test's public names)
 
 C_MIN = np.pi / 5          # rad; c near 0 and pi resonates with the mean and
 C_MAX = 4 * np.pi / 5      # with period-2 content (Gottwald & Melbourne 2009)
@@ -67,17 +68,6 @@ class ZeroOneResult:
     def meaningful(self) -> bool:
         """False when K carries no information (degenerate series)."""
         return not self.degenerate
-
-
-def wrap_angle(angle_rad, center_rad: float = 0.0):
-    """Angle on the circle, in (center - pi, center + pi] rad.
-
-    Use it for phi before the test: when the pendulum turns over, an
-    unwrapped phi drifts by multiples of 2 pi and the drift alone makes
-    ``M_c`` grow, which reads as chaos.
-    """
-    a = np.asarray(angle_rad, dtype=float)
-    return center_rad + np.pi - np.mod(center_rad + np.pi - a, 2 * np.pi)
 
 
 def phi_on_circle(phi_rad):

@@ -25,7 +25,7 @@ from matplotlib.ticker import MaxNLocator
 
 from pipeline.data.figures import figure_and_axes, figure_for
 from pipeline.data.signals import AngleSeries
-from pipeline.dynamics.chaos import wrap_angle
+from pipeline.data.signals import wrap_angle
 
 __all__ = ["plot_fit", "plot_restart_history", "plot_spectra", "plot_section_points"]
 
