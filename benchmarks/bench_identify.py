@@ -30,7 +30,9 @@ sys.path.insert(0, str(ROOT))
 from model.integrate import simulate  # noqa: E402
 from model.params import paper_params  # noqa: E402
 from pipeline.fit.config import paper_fit_config  # noqa: E402
-from pipeline.fit.identify import Objective, identify, prepare_run  # noqa: E402
+from pipeline.data.runs import prepare_run  # noqa: E402
+from pipeline.fit.identify import identify  # noqa: E402
+from pipeline.fit.objective import Objective  # noqa: E402
 from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs  # noqa: E402
 
 BUDGET_S = 300.0

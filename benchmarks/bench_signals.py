@@ -19,7 +19,7 @@ from scipy import signal
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.fit.objective import objective  # noqa: E402
+from pipeline.fit.objective import objective_of_series  # noqa: E402
 from pipeline.data.signals import DEFAULT_STEP_RAD, DEFAULT_T_F_S, angle_series, filter_coefficients, filter_speed  # noqa: E402
 
 RATE_HZ = 3124.0
@@ -78,7 +78,7 @@ def main():
     sims = [angle_series(t, theta * 1.001, phi * 0.95, theta0_rad=s.theta0_rad, direction=s.direction,
                          n_points=len(s)) for _ in range(3)]
     exps = [s, s, s]
-    ours = best_ms(lambda: objective(sims, exps))
+    ours = best_ms(lambda: objective_of_series(sims, exps))
 
     def numpy_objective():
         num = sum(np.trapezoid((a.phi_rad - b.phi_rad) ** 2 + (a.omega_f_rad_s - b.omega_f_rad_s) ** 2,
@@ -86,7 +86,7 @@ def main():
         return num / sum(b.length_rad for b in exps)
 
     base = best_ms(numpy_objective)
-    assert np.isclose(objective(sims, exps).value, numpy_objective(), rtol=1e-12)
+    assert np.isclose(objective_of_series(sims, exps).value, numpy_objective(), rtol=1e-12)
     print(f"objective (3 runs)  {ours:7.3f} ms                                 "
           f"numpy   {base:7.3f} ms   ratio {base / ours:5.1f}x")
 

@@ -305,7 +305,8 @@ def identify_cmd(
 ):
     """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
     from model.params import save_params
-    from pipeline.fit.identify import identify, load_runs, result_header, write_report
+    from pipeline.data.runs import load_runs
+    from pipeline.fit.identify import identify, result_header, write_report
 
     if out.exists() and not force:
         raise RigError("exists; pass --force to overwrite", path=out)
@@ -361,8 +362,9 @@ def diagnose_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
-    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
-    from pipeline.fit.identify import load_runs
+    from pipeline.data.runs import load_runs
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.diagnosis.report import summary_lines, write_report
 
     config = _fit_config_option(fit, None)
     start = load_params_option(params)
@@ -418,8 +420,8 @@ def compare_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
+    from pipeline.data.runs import load_runs
     from pipeline.dynamics.compare import compare, plot_comparison, save_comparison
-    from pipeline.fit.identify import load_runs
 
     out = out if out is not None else Path(f"{run.stem}.compare.json")
     if out.exists() and not force:

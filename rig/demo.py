@@ -66,9 +66,11 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
              speed: float = 10.0, rounds: int = 2, force: bool = False,
              say: Callable[[str], None] = print) -> DemoResult:
     """Run the demo into directory ``out`` (see the module docstring); ``effect="none"`` hides nothing."""
-    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
+    from pipeline.data.runs import load_runs
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.diagnosis.report import summary_lines, write_report
     from pipeline.fit.config import paper_fit_config
-    from pipeline.fit.identify import identify, load_runs, result_header
+    from pipeline.fit.identify import identify, result_header
     from pipeline.fit.identify import write_report as write_fit_report
     from rig.acquire import acquire_sim
     from rig.config import load_rig_config

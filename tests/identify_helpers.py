@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 
 from model.params import Params, paper_params
-from pipeline.fit.config import with_values
+from pipeline.fit.space import with_values
 from pipeline.data.recording import EncoderResolution, Recording
 from pipeline.data.simulation import simulate_recording
 

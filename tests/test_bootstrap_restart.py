@@ -10,16 +10,8 @@ from scipy.optimize import least_squares, minimize
 
 import pipeline.fit.bootstrap_restart as br
 from model.errors import RigError
-from pipeline.fit.bootstrap_restart import (
-    ParamSpec,
-    RestartSettings,
-    bootstrap_restart,
-    from_scaled,
-    initial_simplex,
-    resample,
-    scaled_bounds,
-    to_scaled,
-)
+from pipeline.fit.bootstrap_restart import RestartSettings, bootstrap_restart, initial_simplex, resample
+from pipeline.fit.space import ParamSpec, from_scaled, scaled_bounds, to_scaled
 
 # --- a landscape with a spurious minimum that only two of the three runs share ---
 #

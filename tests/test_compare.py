@@ -12,7 +12,7 @@ from model.errors import RigError
 from model.params import paper_params
 from pipeline.dynamics.compare import compare, phi_rate, plot_comparison, save_comparison
 from pipeline.fit.config import paper_fit_config
-from pipeline.fit.identify import prepare_run
+from pipeline.data.runs import prepare_run
 from tests.identify_helpers import paper_runs
 
 CFG = paper_fit_config()

@@ -17,10 +17,12 @@ from typer.testing import CliRunner
 
 from model.errors import RigError
 from model.params import load_params, paper_params
-from pipeline.diagnosis.diagnose import (DiagnoseSettings, HeldOut, diagnose, measured_motion, paired_z, remeasure,
-                               signature_scores)
+from pipeline.data.runs import prepare_run
+from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+from pipeline.diagnosis.motion import measured_motion, signature_scores
+from pipeline.diagnosis.noise import remeasure
+from pipeline.diagnosis.validation import HeldOut, paired_z
 from pipeline.fit.config import paper_fit_config
-from pipeline.fit.identify import prepare_run
 from pipeline.data.recording import EncoderResolution, write_recording
 from pipeline.data.signals import angle_series
 from pipeline.data.simulation import simulate_recording
@@ -179,7 +181,7 @@ def test_the_diagnosis_needs_two_runs_and_known_candidates():
 
 def test_the_scan_grid_reaches_past_each_anchor_and_stays_in_bounds():
     from model.effects import effect_by_name
-    from pipeline.diagnosis.diagnose import _headline_grid
+    from pipeline.diagnosis.screen import _headline_grid
 
     m = effect_by_name("crank-imbalance").param("m_e_e")
     grid = _headline_grid(m, [1e-5, m.default])

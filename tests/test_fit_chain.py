@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.fit.bootstrap_restart import ParamSpec, RestartSettings, bootstrap_restart, from_scaled, scaled_bounds
-from pipeline.fit.objective import objective
+from pipeline.fit.bootstrap_restart import RestartSettings, bootstrap_restart
+from pipeline.fit.objective import objective_of_series
+from pipeline.fit.space import ParamSpec, from_scaled, scaled_bounds
 from pipeline.data.signals import angle_series
 
 RATE_HZ = 3124.0
@@ -49,7 +50,7 @@ def objective_on(specs, exps, sim_s):
         sims = [angle_series(*toy_run(p, u0, sim_s), theta0_rad=e.theta0_rad, direction=e.direction,
                              n_points=len(e)) if mi > 0 else e
                 for u0, e, mi in zip(U0_V, exps, m)]
-        return objective(sims, exps, multiplicities=m).value
+        return objective_of_series(sims, exps, multiplicities=m).value
     return f
 
 

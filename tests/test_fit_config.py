@@ -10,9 +10,8 @@ import pytest
 from model.effects import effect_by_name
 from model.errors import RigError
 from model.params import NAMES, paper_params
-from pipeline.fit.bootstrap_restart import from_scaled, to_scaled
-from pipeline.fit.config import (PAPER_FIT_CONFIG, PAPER_HELD, FittedParam, load_fit_config, paper_fit_config,
-                                 param_value, split_name, with_values)
+from pipeline.fit.space import from_scaled, param_value, split_name, to_scaled, with_values
+from pipeline.fit.config import PAPER_FIT_CONFIG, PAPER_HELD, FittedParam, load_fit_config, paper_fit_config
 
 # Sect. 3 of the paper: the estimated vector p
 PAPER_FITTED = {"K_M", "C_O", "M_O", "I_O", "I_b", "b1", "c_s", "T_S", "I", "r", "c_B", "M_B", "eps_s", "eps_B"}

@@ -17,9 +17,12 @@ from model.errors import RigError
 from model.integrate import PAPER_Y0, simulate
 from model.params import paper_params
 from model.voltage import VoltageProfile
-from pipeline.fit.config import FittedParam, paper_fit_config, with_values
-from pipeline.fit.identify import (Objective, identify, integrated_autocorrelation, parse_profile, polish, prepare_run,
-                               profile_from_samples, residual_covariance)
+from pipeline.data.runs import parse_profile, prepare_run, profile_from_samples
+from pipeline.fit.config import FittedParam, paper_fit_config
+from pipeline.fit.identify import identify, polish
+from pipeline.fit.least_squares import integrated_autocorrelation, residual_covariance
+from pipeline.fit.objective import Objective
+from pipeline.fit.space import with_values
 from pipeline.data.recording import export_csv, import_csv
 from pipeline.data.signals import angle_series
 from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
@@ -256,7 +259,7 @@ def test_the_polish_walks_back_to_the_parameters_of_an_exact_recording(exact_run
 def test_a_run_is_analysed_up_to_the_final_switch_off():
     # rig acquire ends every run by setting 0 V; the rundown after it is left out, and a profile
     # that never switches off (a simulation) is analysed whole
-    from pipeline.fit.identify import prepare_run, switch_off_time
+    from pipeline.data.runs import prepare_run, switch_off_time
     from pipeline.data.simulation import simulate_recording
 
     P = paper_params()

@@ -21,7 +21,9 @@ import pytest
 from model.errors import RigError
 from model.params import paper_params
 from pipeline.fit.config import paper_fit_config
-from pipeline.fit.identify import Objective, checkpoint_paths, identify, prepare_run
+from pipeline.data.runs import prepare_run
+from pipeline.fit.identify import checkpoint_paths, identify
+from pipeline.fit.objective import Objective
 from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
 
 DETERMINED_RTOL = 0.05   # "within a few percent"

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.fit.objective import combine, objective, run_integral
+from pipeline.fit.objective import combine, objective_of_series, run_integral
 from pipeline.data.signals import AngleSeries, angle_series
 
 
@@ -41,7 +41,7 @@ def test_objective_matches_a_naive_trapezoid_over_runs_of_different_length():
                               + w_om * (s.omega_f_rad_s - e.omega_f_rad_s) ** 2, dx=e.step_rad)
                  for s, e in zip(sims, exps)]
     lengths = [0.01 * (n - 1) for n in (501, 1200, 77)]
-    res = objective(sims, exps, w_phi, w_om)
+    res = objective_of_series(sims, exps, w_phi, w_om)
     np.testing.assert_allclose(res.integrals_rad, integrals, rtol=1e-12)
     np.testing.assert_allclose(res.lengths_rad, lengths, rtol=1e-12)
     assert res.value == pytest.approx(sum(integrals) / sum(lengths), rel=1e-12)
@@ -53,8 +53,8 @@ def test_multiplicities_are_a_resample_of_the_runs():
     exps = [series(rng.normal(size=n), rng.normal(size=n)) for n in (300, 400, 500)]
     sims = [series(rng.normal(size=len(e)), rng.normal(size=len(e))) for e in exps]
     drawn = [0, 0, 2]  # run 0 twice, run 2 once
-    by_list = objective([sims[i] for i in drawn], [exps[i] for i in drawn]).value
-    by_mult = objective(sims, exps, multiplicities=[2, 0, 1])
+    by_list = objective_of_series([sims[i] for i in drawn], [exps[i] for i in drawn]).value
+    by_mult = objective_of_series(sims, exps, multiplicities=[2, 0, 1])
     assert by_mult.value == pytest.approx(by_list, rel=1e-12)
     assert combine(by_mult.integrals_rad, by_mult.lengths_rad, [2, 0, 1]) == by_mult.value
     with pytest.raises(ValueError):
@@ -93,7 +93,7 @@ def test_first_stage_on_real_series_is_the_prefix_integral():
                        theta0_rad=cut.theta0_rad, direction=cut.direction, n_points=len(cut))
     assert sim.n_reached == len(cut)  # the margin covers the cut grid
     assert cut.t_s[-1] <= 5.0 < exp.t_s[len(cut)]
-    res = objective([sim], [cut])
+    res = objective_of_series([sim], [cut])
     naive = np.trapezoid((sim.phi_rad - cut.phi_rad) ** 2 + (sim.omega_f_rad_s - cut.omega_f_rad_s) ** 2,
                          dx=cut.step_rad) / cut.length_rad
     assert res.value == pytest.approx(naive, rel=1e-12) and res.value > 0
@@ -111,5 +111,5 @@ def test_a_simulation_that_stalls_early_scores_worse_not_better():
         th = np.where(t < t_stall, theta, np.interp(t_stall, t, theta))  # the crank stops at t_stall
         sim = angle_series(t, th, phi, theta0_rad=exp.theta0_rad, direction=exp.direction, n_points=len(exp))
         assert sim.n_reached < len(exp)
-        values.append(objective([sim], [exp]).value)
+        values.append(objective_of_series([sim], [exp]).value)
     assert values == sorted(values) and values[0] > 0.1  # the earlier the stall, the worse

@@ -1,0 +1,33 @@
+"""Data: recordings (HDF5, CSV), simulations as recordings, the angle-domain signals, runs prepared for the fit.
+
+The public names are importable from here; each module is loaded only when
+one of its names is first used, so ``import pipeline.data`` stays cheap (no
+HDF5, numba or integrator loaded until needed).
+"""
+from __future__ import annotations
+
+import importlib
+
+_WHERE = {
+    "recording": ("Recording", "RecordingMeta", "InitialConditions", "EncoderResolution", "AcquisitionStats",
+                  "RecordingWriter", "read_recording", "write_recording", "import_csv", "export_csv"),
+    "simulation": ("simulate_recording", "recording_from_simulation", "quantise", "reading"),
+    "signals": ("AngleSeries", "angle_series", "uniform_grid", "filter_speed", "filter_coefficients"),
+    "runs": ("Run", "prepare_run", "load_runs", "profile_from_samples", "parse_profile", "switch_off_time",
+             "simulate_on_grids", "on_grid"),
+}
+_MODULE = {name: module for module, names in _WHERE.items() for name in names}
+
+__all__ = sorted(_MODULE)
+
+
+def __getattr__(name: str):
+    if name not in _MODULE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

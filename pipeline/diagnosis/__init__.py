@@ -1,0 +1,35 @@
+"""Diagnosis: what the model gets wrong, which effect is missing, and what adding it gains.
+
+The public names are importable from here; each module is loaded only when
+one of its names is first used, so ``import pipeline.diagnosis`` stays cheap.
+"""
+from __future__ import annotations
+
+import importlib
+
+_WHERE = {
+    "diagnose": ("diagnose", "Diagnosis", "DiagnoseSettings", "Candidate"),
+    "report": ("report_json", "write_report", "summary_lines"),
+    "motion": ("measured_motion", "SignatureScore", "signature_scores"),
+    "fits": ("Fit", "fit_model"),
+    "noise": ("Remeasured", "remeasure", "noise_objective", "Leftover", "leftover"),
+    "screen": ("Screen", "screen"),
+    "validation": ("HeldOut", "predict", "paired_z", "run_gains", "held_out_objective", "LeaveOneOut",
+                   "leave_one_out"),
+    "residuals": ("RunResiduals", "NoiseLevel", "run_residuals", "noise_level"),
+}
+_MODULE = {name: module for module, names in _WHERE.items() for name in names}
+
+__all__ = sorted(_MODULE)
+
+
+def __getattr__(name: str):
+    if name not in _MODULE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -1,7 +1,7 @@
 """A recording beside its simulation (``rig compare``): residuals where they mean something, statistics where not.
 
 The run is simulated exactly as the fit simulates it (its own voltage
-profile, initial state and time grid, ``pipeline.fit.identify.Run``) and both go
+profile, initial state and time grid, ``pipeline.data.runs.Run``) and both go
 through the same signal code. Compared:
 
 - phi and omega_f against theta with their residuals, and F_O of this run
@@ -28,19 +28,23 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import signal, stats
 
 from model.errors import RigError
 from model.integrate import simulate_batch
-from model.params import Params, write_text_atomic
-from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
-from pipeline.fit.config import FitConfig
-from pipeline.fit.objective import run_integral
-from pipeline.dynamics.orbits import Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum
+from model.files import write_text
+from model.params import Params
+from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries, angle_series, uniform_grid
-from pipeline.fit.identify import Run
+from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
+from pipeline.dynamics.orbits import Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum
+from pipeline.fit.objective import run_integral  # F_O of Eq. 8 (an import upwards, from before the split)
+
+if TYPE_CHECKING:
+    from pipeline.fit.config import FitConfig
 
 PHI_DOT_WINDOW_S = 0.021
 """s. phi_dot of phase portraits and sections: the Savitzky-Golay derivative (cubic, this window) of phi,
@@ -208,9 +212,7 @@ def compare(run: Run, params: Params, config: FitConfig, *, transient_s: float =
     threshold = 0.5 * _circ_std(e.phi_rad)
     horizon = _first_time(e, np.abs(dphi) > threshold, run.t0_s)
     if twin.success:
-        tw = angle_series(twin.t, twin.theta, twin.phi, T_f_s=config.T_f_s, step_rad=config.step_rad,
-                          rate_hz=run.rate_hz, omega0_rad_s=run.initial[2], direction=e.direction,
-                          theta0_rad=e.theta0_rad, n_points=len(e))
+        tw = on_grid(run, e, twin.t, twin.theta, twin.phi, config)
         predictability = _first_time(e, np.abs(tw.phi_rad - m.phi_rad) > threshold, run.t0_s)
     else:
         predictability = 0.0
@@ -265,11 +267,7 @@ def _speed_after(t, theta, transient_s):
 
 def save_comparison(result: Comparison, path, *, force: bool = False) -> Path:
     """The comparison's numbers as JSON (atomic; no overwrite without force)."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=path)
-    write_text_atomic(path, json.dumps(result.summary(), indent=2, default=_json_default) + "\n")
-    return path
+    return write_text(path, json.dumps(result.summary(), indent=2, default=_json_default) + "\n", force=force)
 
 
 def _json_default(o):

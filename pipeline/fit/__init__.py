@@ -1,0 +1,38 @@
+"""Fit: the parameter space, F_O of Eq. 8 over runs, the optimisers, and the identification of Sect. 3.
+
+The public names are importable from here; each module is loaded only when
+one of its names is first used, so ``import pipeline.fit`` stays cheap (no
+numba or integrator loaded until needed).
+"""
+from __future__ import annotations
+
+import importlib
+
+_WHERE = {
+    "config": ("FitConfig", "FittedParam", "Stage", "PAPER_HELD", "load_fit_config", "paper_fit_config",
+               "fit_config_from_mapping"),
+    "space": ("EFFECT_PREFIX", "split_name", "param_unit", "param_value", "with_values", "ParamSpec", "to_scaled",
+              "from_scaled", "scaled_bounds", "ParameterSpace"),
+    "objective": ("Objective", "EvalStats", "ObjectiveValue", "objective_of_series", "run_integral", "combine",
+                  "trapezoid_weights", "point_residuals"),
+    "least_squares": ("trust_region", "LeastSquares", "residual_covariance", "standard_errors",
+                      "integrated_autocorrelation"),
+    "bootstrap_restart": ("bootstrap_restart", "RestartSettings", "RestartResult", "Progress"),
+    "identify": ("identify", "IdentifyResult", "StageResult", "FitProgress", "Sensitivity", "sensitivity", "Polish",
+                 "polish", "checkpoint_paths", "result_summary", "result_header", "fit_series", "write_report"),
+}
+_MODULE = {name: module for module, names in _WHERE.items() for name in names}
+
+__all__ = sorted(_MODULE)
+
+
+def __getattr__(name: str):
+    if name not in _MODULE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -11,8 +11,8 @@ then for k = 1..K:
 
 The resample is handed to the objective as multiplicities (how often each run
 was drawn), so ``f(x, m)`` is F_O with weights m (:func:`pipeline.fit.objective.combine`).
-Everything here is generic: ``f`` works in a scaled space (:class:`ParamSpec`,
-:func:`to_scaled`, :func:`from_scaled`) and knows nothing of the pendulum.
+Everything here is generic: ``f`` works in a scaled space
+(:mod:`pipeline.fit.space`) and knows nothing of the pendulum.
 
 Reproducible and resumable: the resample of round k depends only on (seed, k),
 and after step 0 and after each round the whole state is written atomically
@@ -24,120 +24,19 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 from scipy.optimize import Bounds, minimize
 
 from model.errors import RigError
+from model.files import write_text
 
 CHECKPOINT_KIND = "pendulum-rig bootstrap-restart checkpoint"
 CHECKPOINT_VERSION = 1
-
-
-# ---------------------------------------------------------------------------
-# the scaled space
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One fitted parameter: its start, bounds (in its own SI unit) and how it is scaled.
-
-    - ``scale="log"`` (positive parameters): x = ln(p / initial), so a step of
-      0.05 in x is a 5 % change, whatever the parameter's magnitude;
-    - ``scale="linear"``: x = (p - initial) / typical, ``typical`` defaulting
-      to |initial|, so x is again a relative change.
-    Either way x = 0 at the initial value. A log-scaled parameter's lower
-    bound defaults to 0 (no bound in x). Bounds are kept by clipping in x
-    (scipy's bounded Nelder-Mead), not by a transform: the landscape inside
-    the box is left as it is and a parameter can sit exactly on its bound.
-    """
-
-    name: str
-    initial: float
-    lower: float = -math.inf
-    upper: float = math.inf
-    scale: str = "log"
-    typical: float | None = None
-
-    def __post_init__(self):
-        def bad(reason):
-            raise RigError(reason, field=self.name or "name")
-
-        if not self.name:
-            bad("a fitted parameter needs a name")
-        if self.scale == "log" and self.lower == -math.inf:
-            object.__setattr__(self, "lower", 0.0)  # a log-scaled parameter is positive anyway
-        if not math.isfinite(self.initial):
-            bad(f"initial value must be finite, got {self.initial}")
-        if self.scale == "log":
-            if not self.initial > 0.0 or self.lower < 0.0:
-                bad(f"a log-scaled parameter must be positive (initial {self.initial}, "
-                    f"lower bound {self.lower}); use scale = \"linear\" for one that is not")
-            if self.typical is not None:
-                bad("'typical' applies to linear scaling only")
-        elif self.scale == "linear":
-            typical = abs(self.initial) if self.typical is None else self.typical
-            if not (typical > 0.0 and math.isfinite(typical)):
-                bad("a linear parameter starting at 0 needs a positive 'typical' size")
-        else:
-            bad(f"scale must be \"log\" or \"linear\", got {self.scale!r}")
-        if not self.lower < self.upper:
-            bad(f"lower bound {self.lower} must be below upper bound {self.upper} "
-                "(hold the parameter instead of fitting it)")
-        if not self.lower <= self.initial <= self.upper:
-            bad(f"initial value {self.initial} is outside its bounds [{self.lower}, {self.upper}]")
-
-    @property
-    def unit_step(self) -> float:
-        """The size in p of a unit step in x (linear scale only)."""
-        return abs(self.initial) if self.typical is None else float(self.typical)
-
-
-def to_scaled(specs: Sequence[ParamSpec], values) -> np.ndarray:
-    """Parameter values (SI) to the scaled vector x."""
-    values = np.asarray(values, dtype=float)
-    if values.shape != (len(specs),):
-        raise ValueError(f"expected {len(specs)} values, got shape {values.shape}")
-    out = np.empty(len(specs))
-    for i, (spec, v) in enumerate(zip(specs, values)):
-        if spec.scale == "log":
-            if not v > 0.0:
-                raise ValueError(f"{spec.name}: log-scaled value must be positive, got {v}")
-            out[i] = math.log(v / spec.initial)
-        else:
-            out[i] = (v - spec.initial) / spec.unit_step
-    return out
-
-
-def from_scaled(specs: Sequence[ParamSpec], x) -> np.ndarray:
-    """The scaled vector x back to parameter values (SI), clipped to the bounds against round-off."""
-    x = np.asarray(x, dtype=float)
-    if x.shape != (len(specs),):
-        raise ValueError(f"expected {len(specs)} scaled values, got shape {x.shape}")
-    out = np.empty(len(specs))
-    for i, (spec, xi) in enumerate(zip(specs, x)):
-        v = spec.initial * math.exp(xi) if spec.scale == "log" else spec.initial + xi * spec.unit_step
-        out[i] = min(max(v, spec.lower), spec.upper)
-    return out
-
-
-def scaled_bounds(specs: Sequence[ParamSpec]) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) bounds in x; infinite where the parameter is unbounded."""
-    lo = np.empty(len(specs))
-    hi = np.empty(len(specs))
-    for i, spec in enumerate(specs):
-        if spec.scale == "log":
-            lo[i] = math.log(spec.lower / spec.initial) if spec.lower > 0.0 else -math.inf
-            hi[i] = math.log(spec.upper / spec.initial) if math.isfinite(spec.upper) else math.inf
-        else:
-            lo[i] = (spec.lower - spec.initial) / spec.unit_step
-            hi[i] = (spec.upper - spec.initial) / spec.unit_step
-    return lo, hi
 
 
 # ---------------------------------------------------------------------------
@@ -291,7 +190,7 @@ def bootstrap_restart(f: Objective, x0, n_runs: int, settings: RestartSettings =
       times (m is an int array of length n_runs; all ones for the full data).
       A NaN value counts as +inf.
     - ``x0``: the start p_0 in the scaled space; ``bounds``: (lower, upper) in x
-      (:func:`scaled_bounds`), kept by clipping.
+      (``pipeline.fit.space.scaled_bounds``), kept by clipping.
     - ``checkpoint``: a JSON file written after step 0 and after every round.
       If it exists: ``resume=True`` continues from it (it must come from the
       same x0, bounds, number of runs and settings; ``n_rounds`` may grow),
@@ -395,16 +294,7 @@ def _save_checkpoint(path: Path | None, identity: dict, state: dict) -> None:
     if path is None:
         return
     doc = dict(kind=CHECKPOINT_KIND, version=CHECKPOINT_VERSION, **identity, **state)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)  # atomic: a reader sees the old checkpoint or the new one
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text(path, json.dumps(doc), force=True)  # atomic: a reader sees the old checkpoint or the new one
 
 
 def _load_checkpoint(path: Path, identity: dict) -> dict:

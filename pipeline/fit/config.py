@@ -1,10 +1,7 @@
-"""What an identification fits and how: the fit config (``configs/fit.toml``) and parameter names.
+"""What an identification fits and how: the fit config (``configs/fit.toml``).
 
-A fitted quantity is named either by a symbol of the paper (``K_M``, see
-``model.params.SYMBOLS``) or by an effect's parameter,
-``effects.<effect>.<key>`` (``effects.air-drag.c_a``, see
-``model.effects.CATALOGUE``). :func:`param_value` and :func:`with_values` read
-and set a parameter set by such names, so a fit of the paper's model and a
+Fitted quantities are named as in :mod:`pipeline.fit.space` (a symbol of the
+paper or ``effects.<effect>.<key>``), so a fit of the paper's model and a
 refit with a candidate effect switched on (the model diagnosis) are the same
 code: :meth:`FitConfig.with_effect` adds an effect's parameters with the
 catalogue's bounds and scale.
@@ -12,7 +9,7 @@ catalogue's bounds and scale.
 Each fitted parameter has bounds (in its own SI unit) and a scale: ``log`` for
 positive quantities (the fit moves ln(p / p_init), a relative change),
 ``linear`` for signed ones (it moves (p - p_init) / typical). The scaled space
-itself is :class:`pipeline.fit.bootstrap_restart.ParamSpec`.
+itself is :class:`pipeline.fit.space.ParameterSpace` (:meth:`FitConfig.space`).
 """
 from __future__ import annotations
 
@@ -20,82 +17,17 @@ import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Mapping
 
 from model.effects import effect_by_name
 from model.errors import RigError
 from model.params import NAMES, SYMBOLS, Params
-from pipeline.fit.bootstrap_restart import ParamSpec, RestartSettings
-
-EFFECT_PREFIX = "effects."
+from pipeline.fit.bootstrap_restart import RestartSettings
+from pipeline.fit.space import EFFECT_PREFIX, ParameterSpace, ParamSpec, param_value, split_name
 PAPER_HELD = ("m_b", "m_s", "m", "a", "b", "eps_O", "g")
 """Symbols the paper measured or assumed and held during its fit (Sect. 3); T_f is held too (an objective setting)."""
 
 PAPER_FIT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "fit.toml"
-
-
-# ---------------------------------------------------------------------------
-# parameter names
-
-
-def split_name(name: str) -> tuple[str | None, str]:
-    """(effect, key) of ``effects.<effect>.<key>``, or (None, symbol) for a symbol of the paper.
-
-    Raises RigError for a name that is neither.
-    """
-    if name.startswith(EFFECT_PREFIX):
-        rest = name[len(EFFECT_PREFIX):]
-        effect, dot, key = rest.rpartition(".")
-        if not dot or not effect:
-            raise RigError("an effect's parameter is named effects.<effect>.<key>", field=name)
-        eff = effect_by_name(effect)
-        try:
-            eff.param(key)
-        except KeyError:
-            raise RigError(f"unknown parameter of {effect} (known: {', '.join(p.key for p in eff.params)})",
-                           field=name) from None
-        return effect, key
-    if name not in SYMBOLS:
-        raise RigError(f"unknown parameter (known: {', '.join(NAMES)}, or effects.<effect>.<key>)", field=name)
-    return None, name
-
-
-def param_unit(name: str) -> str:
-    """The SI unit of a named parameter."""
-    effect, key = split_name(name)
-    return SYMBOLS[key].unit if effect is None else effect_by_name(effect).param(key).unit
-
-
-def param_value(params: Params, name: str) -> float:
-    """The value of a named parameter; an effect that is off gives its neutral value."""
-    effect, key = split_name(name)
-    if effect is None:
-        return float(getattr(params, key))
-    if effect not in params.effects:
-        return float(effect_by_name(effect).param(key).neutral)
-    return float(params.effects[effect][key])
-
-
-def with_values(params: Params, names: Sequence[str], values: Sequence[float]) -> Params:
-    """A copy of ``params`` with the named parameters set (SI units).
-
-    Setting an effect's parameter switches that effect on, its other
-    parameters keeping their values (or the catalogue defaults if it was off).
-    The result is validated like any parameter set (RigError if the model
-    refuses it).
-    """
-    base: dict[str, float] = {}
-    effects: dict[str, dict[str, float]] = {}
-    for name, value in zip(names, values, strict=True):
-        effect, key = split_name(name)
-        if effect is None:
-            base[key] = float(value)
-        else:
-            effects.setdefault(effect, {})[key] = float(value)
-    out = params.replace(**base) if base else params
-    for effect, vals in effects.items():
-        out = out.with_effect(effect, **vals)
-    return out
 
 
 # ---------------------------------------------------------------------------
@@ -192,6 +124,11 @@ class FitConfig:
                 raise RigError(f"{exc.reason} (start value from the initial parameter set)",
                                path=self.source or None, field=f"fitted.{p.name}") from None
         return out
+
+    def space(self, init: Params) -> ParameterSpace:
+        """The scaled space of this fit around ``init`` (with the fitted effects switched on, :meth:`start`)."""
+        init = self.start(init)
+        return ParameterSpace(init, self.names, tuple(self.specs(init)))
 
 
 # ---------------------------------------------------------------------------
@@ -390,4 +327,4 @@ def _restart(table, base: RestartSettings, prefix, bad) -> RestartSettings:
 
 
 __all__ = ["FitConfig", "FittedParam", "Stage", "PAPER_HELD", "load_fit_config", "paper_fit_config",
-           "fit_config_from_mapping", "param_value", "param_unit", "with_values", "split_name"]
+           "fit_config_from_mapping"]

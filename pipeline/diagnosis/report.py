@@ -1,0 +1,120 @@
+"""The diagnosis's report: JSON (keys documented in docs/diagnose.md), figures, the extended parameter set."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from model.effects import effect_by_name
+from model.files import refuse_existing, write_text
+from model.params import params_to_toml
+from pipeline.diagnosis.diagnose import Candidate, Diagnosis
+from pipeline.diagnosis.noise import Leftover
+
+__all__ = ["report_json", "write_report", "summary_lines"]
+
+
+def _finite(x):
+    """A float for JSON: NaN and infinities become None."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def report_json(d: Diagnosis, params_file: str | None) -> dict:
+    """The diagnosis as JSON-ready data (keys documented in docs/diagnose.md)."""
+    def cand(c: Candidate) -> dict:
+        head = effect_by_name(c.effect).headline
+        return dict(name=c.effect, objective=_finite(c.objective), gain=_finite(c.gain), z=_finite(c.z),
+                    fit_gain=_finite(c.fit_gain), fit_z=_finite(c.fit_z),
+                    params={k: float(v) for k, v in c.values.items()}, magnitude=float(c.magnitude),
+                    magnitude_key=head, magnitude_se=_finite(c.magnitude_se),
+                    magnitude_folds=[float(m) for m in c.fold_magnitudes],
+                    signature_share=float(c.signature.explained), screen_gain=_finite(c.screen_gain),
+                    run_gains=[_finite(g) for g in c.run_gains],
+                    fit_objective=float(c.fit.f))
+
+    def left(lo: Leftover) -> dict:
+        return dict(run=lo.run, phi_systematic_rad=_finite(lo.phi_systematic_rad), phi_noise_rad=_finite(lo.phi_noise_rad),
+                    omega_systematic_rad_s=_finite(lo.omega_systematic_rad_s),
+                    omega_noise_rad_s=_finite(lo.omega_noise_rad_s), above_noise=lo.above_noise)
+
+    chosen = next((c for c in d.candidates if c.effect == d.cause), None)
+    return dict(
+        cause=d.cause,
+        magnitude=None if chosen is None else float(chosen.magnitude),
+        magnitude_se=None if chosen is None else _finite(chosen.magnitude_se),
+        ambiguous=list(d.ambiguous),
+        candidates=[cand(c) for c in d.candidates],
+        signatures=[dict(name=s.effect, share=float(s.explained), suggested=s.values, column=s.column,
+                         screen_gain=_finite(sc.gain)) for s, sc in zip(d.signatures, d.screens)],
+        baseline_objective=_finite(d.baseline_objective),
+        extended_objective=_finite(d.extended_objective),
+        gain_percent=_finite(d.gain_percent),
+        z_critical=float(d.z_critical),
+        noise_objective=_finite(d.noise_objective), noise_objective_sd=_finite(d.noise_objective_sd),
+        params_file=params_file,
+        unexplained=bool(d.unexplained),
+        leftovers=[left(lo) for lo in d.leftovers],
+        baseline_leftovers=[left(lo) for lo in d.baseline_leftovers],
+        chaos=[{k: (_finite(v) if isinstance(v, float) else v) for k, v in c.items()} for c in d.chaos],
+        baseline_fit_objective=float(d.baseline.f),
+        baseline_params={n: float(v) for n, v in zip(d.baseline.names, d.baseline.values)},
+        sources=list(d.sources),
+        notes=list(d.notes),
+        seconds={k: round(float(v), 2) for k, v in d.seconds.items()},
+    )
+
+
+def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False) -> dict:
+    """Write the figures, the extended parameter set and the JSON report into ``directory``.
+
+    Returns the JSON data. Nothing is overwritten without ``force`` (every
+    file is checked before the first is written); every file is written to a
+    temporary name and renamed.
+    """
+    from pipeline.diagnosis import plots as dp
+
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    params_path = out / "extended.toml"
+    json_path = Path(json_path) if json_path is not None else out / "report.json"
+    for p in [params_path, json_path] + [out / f"{n}.png" for n in ("residuals", "signatures", "harmonics",
+                                                                    "candidates", "models", "leftovers")]:
+        refuse_existing(p, force)
+    header = (f"Model diagnosis by pendulum-rig of {', '.join(Path(s).name for s in d.sources)}\n"
+              + (f"cause: {d.cause} (held-out F_O {d.baseline_objective:.4g} -> {d.extended_objective:.4g}, "
+                 f"{d.gain_percent:.1f} % lower)" if d.cause else
+                 "no unmodelled effect named: this is the paper's model refitted to the runs"))
+    write_text(params_path, params_to_toml(d.extended, header), force=True)
+    dp.plot_residuals(out / "residuals.png", d, force=True)
+    dp.plot_signatures(out / "signatures.png", d, force=True)
+    dp.plot_harmonics(out / "harmonics.png", d, force=True)
+    dp.plot_candidates(out / "candidates.png", d, force=True)
+    dp.plot_models(out / "models.png", d, d.runs, d.baseline_series, d.extended_series, force=True)
+    dp.plot_leftovers(out / "leftovers.png", d, d.baseline_leftovers, force=True)
+    data = report_json(d, str(params_path))
+    write_text(json_path, json.dumps(data, indent=2, default=str) + "\n", force=True)
+    return data
+
+
+def summary_lines(d: Diagnosis) -> list[str]:
+    """A short human-readable account of the diagnosis."""
+    lines = [f"paper's model refitted: F_O = {d.baseline.f:.4g} on all runs, {d.baseline_objective:.4g} held out"]
+    for c in d.candidates:
+        mark = "*" if c.effect == d.cause else ("=" if c.effect in d.ambiguous else " ")
+        head = effect_by_name(c.effect).headline
+        unit = effect_by_name(c.effect).param(head).unit
+        lines.append(f" {mark} {c.effect:22s} fit gain z = {c.fit_z:8.1f}  held-out gain {100 * c.gain:+7.2f} % "
+                     f"z = {c.z:7.1f}  {head} = {c.magnitude:.4g} +- {c.magnitude_se:.2g} {unit}")
+    if d.cause:
+        change = f"{d.gain_percent:.1f} % lower" if d.gain_percent >= 0 else f"{-d.gain_percent:.1f} % higher"
+        lines.append(f"cause: {d.cause} (z > {d.z_critical:.2f} needed); held-out F_O {d.baseline_objective:.4g} -> "
+                     f"{d.extended_objective:.4g} ({change})")
+    elif d.ambiguous:
+        lines.append(f"no single cause: {' and '.join(d.ambiguous)} explain the data equally well")
+    else:
+        lines.append(f"no unmodelled effect found (none improves the held-out runs at z > {d.z_critical:.2f})")
+    lines.append("what is left: " + ("a residual above the noise remains -- an effect outside the catalogue?"
+                                     if d.unexplained else "the residual is at the noise level"))
+    lines.extend(f"note: {n}" for n in d.notes)
+    return lines
