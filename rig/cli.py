@@ -305,7 +305,8 @@ def identify_cmd(
 ):
     """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
     from model.params import save_params
-    from pipeline.fit.identify import identify, load_runs, result_header, write_report
+    from pipeline.data.runs import load_runs
+    from pipeline.fit.identify import identify, result_header, write_report
 
     refuse_existing(out, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit, seed)
@@ -360,8 +361,9 @@ def diagnose_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
-    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
-    from pipeline.fit.identify import load_runs
+    from pipeline.data.runs import load_runs
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.diagnosis.report import summary_lines, write_report
 
     for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
         refuse_existing(p, force)  # before the long computation; the writer refuses too
@@ -416,8 +418,8 @@ def compare_cmd(
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
     from pipeline.data.figures import save_figures
+    from pipeline.data.runs import load_runs
     from pipeline.dynamics.compare import compare, plot_comparison, save_comparison
-    from pipeline.fit.identify import load_runs
 
     out = out if out is not None else Path(f"{run.stem}.compare.json")
     refuse_existing(out, force)  # before the long computation; the writer refuses too
