@@ -41,7 +41,7 @@ from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries, angle_series, uniform_grid
 from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
 from pipeline.dynamics.orbits import Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum
-from pipeline.fit.objective import run_integral  # F_O of Eq. 8 (an import upwards, from before the split)
+from pipeline.fit.objective import run_integral  # F_O of Eq. 8
 
 if TYPE_CHECKING:
     from pipeline.fit.config import FitConfig
