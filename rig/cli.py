@@ -41,14 +41,47 @@ def user_errors(func):
 def import_cmd(
     csv_path: Path = typer.Argument(..., help="CSV file with the columns time_s,theta_rad,phi_rad,voltage_V."),
     out: Path = typer.Argument(..., help="HDF5 recording to write."),
+    counts_per_rev: str = typer.Option(
+        None, "--counts-per-rev",
+        help="The encoders' resolution: one value for both, or THETA,PHI. Without it the step is found in the "
+             "data (and said)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
 ):
     """Import a CSV file (time_s,theta_rad,phi_rad,voltage_V) as an HDF5 recording."""
+    import dataclasses
+    import math
+
+    from pipeline.data.noise import detect_step
     from pipeline.data.recording import import_csv, write_recording
 
+    encoder = _counts_option(counts_per_rev) if counts_per_rev is not None else None
+    refuse_existing(out, force)
     rec = import_csv(csv_path)
+    if encoder is not None:
+        rec = dataclasses.replace(rec, meta=dataclasses.replace(rec.meta, encoder=encoder))
     write_recording(out, rec, force=force)
     typer.echo(f"wrote {out}: {len(rec)} samples")
+    if encoder is None:
+        for name, x in (("theta", rec.theta_rad), ("phi", rec.phi_rad)):
+            step = detect_step(x)
+            typer.echo(f"{name}: quantised, step {step:.4g} rad = 2 pi / {2 * math.pi / step:.6g} "
+                       "(found in the data; --counts-per-rev states it)" if step else
+                       f"{name}: not on a lattice of steps (unquantised, or noise after the encoder)")
+
+
+def _counts_option(text: str):
+    """--counts-per-rev: one positive integer, or two separated by a comma."""
+    from pipeline.data.recording import EncoderResolution
+
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or min(values) <= 0:
+        raise RigError(f"must be a positive integer or THETA,PHI (two of them), got {text!r}",
+                       field="--counts-per-rev")
+    return EncoderResolution(values[0], values[-1])
 
 
 @app.command("export")

@@ -28,7 +28,8 @@ import math
 
 import numpy as np
 
-__all__ = ["detect_step", "white_noise_sigma", "measure", "hf_power", "LATTICE_SHARE", "LATTICE_TOL"]
+__all__ = ["detect_step", "recording_steps", "white_noise_sigma", "noise_sigma", "measure", "hf_power",
+           "LATTICE_SHARE", "LATTICE_TOL"]
 
 LATTICE_TOL = 0.02     # a difference is on the lattice when within this share of a step of a multiple of it
 LATTICE_SHARE = 0.99   # ... and the series is quantised when this share of its nonzero differences are
@@ -153,3 +154,26 @@ def white_noise_sigma(recorded, clean, step_rad: float | None, *, seed: int = 0,
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+def recording_steps(rec) -> tuple[float | None, float | None]:
+    """The encoder steps (theta, phi) of a recording, rad: as its metadata states them, else found in the data.
+
+    None for an angle whose values are not on a lattice (unquantised data, or
+    noise added after the encoder).
+    """
+    enc = rec.meta.encoder
+    if enc is not None:
+        return 2 * math.pi / enc.theta_counts_per_rev, 2 * math.pi / enc.phi_counts_per_rev
+    return detect_step(rec.theta_rad), detect_step(rec.phi_rad)
+
+
+def noise_sigma(x, step_rad: float | None) -> float:
+    """RMS noise of a recorded angle without a model of its motion, rad.
+
+    The fourth difference's power over 70 (white noise's share), at least the
+    quantisation's step / sqrt(12). Use :func:`white_noise_sigma` when a clean
+    motion is at hand: it separates the quantisation from the white noise.
+    """
+    s = math.sqrt(max(hf_power(x), 0.0) / 70.0)
+    return max(s, step_rad / math.sqrt(12.0)) if step_rad else s

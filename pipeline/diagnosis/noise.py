@@ -16,6 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from model.params import Params
+from pipeline.data.noise import measure, recording_steps, white_noise_sigma
 from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries
 from pipeline.diagnosis.residuals import NoiseLevel
@@ -26,7 +27,6 @@ from pipeline.fit.objective import point_residuals
 
 __all__ = ["Remeasured", "remeasure", "noise_objective", "Leftover", "leftover", "WELL_ABOVE"]
 
-TWO_PI = 2.0 * math.pi
 
 
 def noise_objective(remeasured: Sequence, config: FitConfig) -> tuple[float, float]:
@@ -54,12 +54,6 @@ def noise_objective(remeasured: Sequence, config: FitConfig) -> tuple[float, flo
 
 
 
-def _hf_sigma(x: np.ndarray) -> float:
-    """Scale of the high-frequency part of a series: robust RMS of its second differences / sqrt(6)."""
-    d2 = np.diff(x, 2)
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
-
-
 @dataclass(frozen=True, eq=False)
 class Remeasured:
     """A model's simulation of a run, seen clean and through the rig's measurement."""
@@ -73,10 +67,11 @@ class Remeasured:
 def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Remeasured | None:
     """Simulate the run with ``params`` and pass the motion through the rig's measurement once more.
 
-    The measurement is the recording's encoders (quantised at mid-count, when
-    the recording gives their resolution) plus white noise matched to the
-    recording: enough that the re-measured simulation's high-frequency scale
-    equals the recording's. Measured minus clean, through the same filter and
+    The measurement is the recording's encoders (quantised at mid-count, at the
+    resolution the recording states or, for an import that states none, the
+    step found in its values) after white noise matched to the recording: the
+    re-measured simulation has the recording's fourth-difference power
+    (:mod:`pipeline.data.noise`). Measured minus clean, through the same filter and
     angle grid, is the noise floor of this run's residual: it includes what the
     quantisation does through G_f and through the first-arrival rule (a
     smoothing of the recording cannot separate that low-frequency part from
@@ -92,19 +87,9 @@ def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Rem
     if not res.success:
         return None
     rec = run.recording
-    enc = rec.meta.encoder
-    steps = (TWO_PI / enc.theta_counts_per_rev, TWO_PI / enc.phi_counts_per_rev) if enc else (None, None)
-
-    def measure(x, step, sigma, rng):
-        y = x + sigma * rng.standard_normal(x.size) if sigma > 0 else x
-        return (np.floor(y / step) + 0.5) * step if step else y
-
-    quiet = np.random.default_rng(seed)
-    extra = []
-    for x, r, step in ((res.theta, rec.theta_rad, steps[0]), (res.phi, rec.phi_rad, steps[1])):
-        got = _hf_sigma(r)
-        base = _hf_sigma(measure(x, step, 0.0, quiet))
-        extra.append(math.sqrt(max(got * got - base * base, 0.0)) if got > 1.05 * base else 0.0)
+    steps = recording_steps(rec)
+    extra = [white_noise_sigma(r, x, step, seed=seed)
+             for x, r, step in ((res.theta, rec.theta_rad, steps[0]), (res.phi, rec.phi_rad, steps[1]))]
     rng = np.random.default_rng(seed)
     th = measure(res.theta, steps[0], extra[0], rng)
     ph = measure(res.phi, steps[1], extra[1], rng)

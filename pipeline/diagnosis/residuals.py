@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.data.noise import noise_sigma, recording_steps
 from pipeline.data.recording import Recording
 from pipeline.data.signals import DEFAULT_T_F_S, AngleSeries, filter_speed
 
@@ -33,9 +34,11 @@ TWO_PI = 2.0 * math.pi
 class NoiseLevel:
     """RMS measurement noise of one recording: theta and phi in rad, omega_f in rad/s.
 
-    Estimated from second differences of the samples (a smooth signal's second
-    difference at 3 kHz is far below one encoder count, white noise's has
-    variance 6 sigma^2), floored at the encoder's quantisation step / sqrt(12).
+    Estimated from the power of the samples' fourth difference (a smooth
+    signal's is far below one encoder count even at 500 Hz, white noise's has
+    variance 70 sigma^2), floored at the encoder's quantisation step / sqrt(12);
+    the step is the one the recording states or, if it states none, the one
+    found in its values (:mod:`pipeline.data.noise`).
     ``omega_rad_s`` is the theta noise carried through G_f.
     """
 
@@ -44,13 +47,6 @@ class NoiseLevel:
     omega_rad_s: float
     theta_step_rad: float | None  # encoder resolution, when the recording says it
     phi_step_rad: float | None
-
-
-def _second_difference_sigma(x: np.ndarray) -> float:
-    d2 = np.diff(x, 2)
-    # a median-based scale, so that the motion's rare fast stretches do not count as noise
-    mad = np.median(np.abs(d2 - np.median(d2)))
-    return float(1.4826 * mad / math.sqrt(6.0))
 
 
 def filter_noise_gain(dt_s: float, T_f_s: float = DEFAULT_T_F_S) -> float:
@@ -68,15 +64,8 @@ def filter_noise_gain(dt_s: float, T_f_s: float = DEFAULT_T_F_S) -> float:
 
 def noise_level(rec: Recording, T_f_s: float = DEFAULT_T_F_S) -> NoiseLevel:
     """The measurement noise of a recording (see :class:`NoiseLevel`)."""
-    steps = [None, None]
-    if rec.meta.encoder is not None:
-        steps = [TWO_PI / rec.meta.encoder.theta_counts_per_rev, TWO_PI / rec.meta.encoder.phi_counts_per_rev]
-    sig = []
-    for x, q in ((rec.theta_rad, steps[0]), (rec.phi_rad, steps[1])):
-        s = _second_difference_sigma(x)
-        if q is not None:
-            s = max(s, q / math.sqrt(12.0))
-        sig.append(s)
+    steps = recording_steps(rec)
+    sig = [noise_sigma(x, q) for x, q in ((rec.theta_rad, steps[0]), (rec.phi_rad, steps[1]))]
     dt = float(np.median(np.diff(rec.time_s)))
     return NoiseLevel(theta_rad=sig[0], phi_rad=sig[1], omega_rad_s=sig[0] * filter_noise_gain(dt, T_f_s),
                       theta_step_rad=steps[0], phi_step_rad=steps[1])
