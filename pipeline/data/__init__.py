@@ -13,6 +13,7 @@ _WHERE = {
                   "RecordingWriter", "read_recording", "write_recording", "import_csv", "export_csv"),
     "simulation": ("simulate_recording", "recording_from_simulation", "quantise", "reading"),
     "signals": ("AngleSeries", "angle_series", "uniform_grid", "filter_speed", "filter_coefficients"),
+    "noise": ("detect_step", "white_noise_sigma", "hf_power"),
     "runs": ("Run", "prepare_run", "load_runs", "profile_from_samples", "parse_profile", "switch_off_time",
              "simulate_on_grids", "on_grid"),
 }
