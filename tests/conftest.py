@@ -109,3 +109,25 @@ class ScriptedPeer:
 
     def __exit__(self, *exc):
         self.close()
+
+
+@pytest.fixture(scope="session")
+def paper_recordings():
+    """The paper's three runs simulated as recordings, once per session for each set of arguments.
+
+    ``paper_recordings(duration_s, **kw)`` takes the arguments of
+    :func:`tests.identify_helpers.paper_runs` and returns the same recordings
+    (a tuple; recordings are not changed by the code that reads them) to every
+    test module that asks for them, instead of each module simulating them again.
+    """
+    from tests.identify_helpers import paper_runs
+
+    cache: dict = {}
+
+    def get(duration_s: float, **kw):
+        key = (float(duration_s), tuple(sorted(kw.items())))
+        if key not in cache:
+            cache[key] = tuple(paper_runs(duration_s, **kw))
+        return cache[key]
+
+    return get

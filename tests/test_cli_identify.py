@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from model.params import NAMES, load_params, paper_params, save_params
 from pipeline.data.recording import write_recording
 from rig.cli import app
-from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
+from tests.identify_helpers import PAPER_U0_V, off_by
 
 PAPER_TOML = Path(__file__).resolve().parents[1] / "configs" / "params" / "paper.toml"
 
@@ -34,10 +34,10 @@ name = "whole runs"
 
 
 @pytest.fixture(scope="module")
-def files(tmp_path_factory):
+def files(tmp_path_factory, paper_recordings):
     d = tmp_path_factory.mktemp("cli")
     runs = []
-    for rec, u0 in zip(paper_runs(2.0), PAPER_U0_V):
+    for rec, u0 in zip(paper_recordings(2.0), PAPER_U0_V):
         runs.append(write_recording(d / f"run{u0}.h5", rec))
     held = ", ".join(f'"{n}"' for n in NAMES if n not in ("K_M", "r"))
     fit = d / "fit.toml"

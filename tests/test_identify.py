@@ -25,15 +25,15 @@ from pipeline.fit.objective import Objective
 from pipeline.fit.space import with_values
 from pipeline.data.recording import export_csv, import_csv
 from pipeline.data.signals import angle_series
-from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
+from tests.identify_helpers import PAPER_U0_V, off_by
 
 CFG = paper_fit_config()
 
 
 @pytest.fixture(scope="module")
-def exact_runs():
+def exact_runs(paper_recordings):
     """The paper's three runs, 3 s, exactly as simulated (no encoder)."""
-    return [prepare_run(r, CFG, source=f"run{u}.h5") for r, u in zip(paper_runs(3.0, counts=None), PAPER_U0_V)]
+    return [prepare_run(r, CFG, source=f"run{u}.h5") for r, u in zip(paper_recordings(3.0, counts=None), PAPER_U0_V)]
 
 
 def naive_F_O(sims, exps, w_phi=1.0, w_omega=1.0):

@@ -76,10 +76,10 @@ def test_fast_recovery_of_a_subset_flags_the_rod_inertia():
 
 
 @pytest.fixture(scope="module")
-def tiny():
+def tiny(paper_recordings):
     """Three 2 s runs and a fit of three parameters with few iterations: the bookkeeping, not the accuracy."""
     cfg = config_fitting(["K_M", "C_O", "r"], 1.0, n_rounds=2, maxiter_full=25, maxiter_boot=10)
-    runs = runs_of(paper_runs(2.0), cfg)
+    runs = runs_of(paper_recordings(2.0), cfg)
     return cfg, runs, off_by(paper_params(), cfg.names, 0.1)
 
 
