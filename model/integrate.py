@@ -25,11 +25,15 @@ from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _dop
 from scipy.integrate._ivp.rk import RK45 as _RK45
 
-from model.effects import DELTA_PHI, DELTA_THETA, rest_angle
-from model.equations import accelerations, pack
+from model.effects import rest_angle
+from model.equations import accelerations
 from model.errors import RigError
+from model.layout import DELTA_PHI, DELTA_THETA, pack
 from model.params import Params
 from model.voltage import VoltageProfile, as_profile, segment, voltage_at
+
+__all__ = ["simulate", "simulate_batch", "initial_state", "default_workers", "SimResult", "Sections", "PAPER_Y0",
+           "PAPER_RATE_HZ", "DEFAULT_METHOD", "DEFAULT_RTOL", "DEFAULT_ATOL", "METHODS"]
 
 # The paper's initial conditions (Sect. 3): theta_0 = -pi/2 rad (printed as
 # "rad/s", a slip of units), phi_0 = 0 rad, both at rest.

@@ -16,13 +16,17 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Mapping
 
+from model.effects import effect_by_name, validate_effects
 from model.errors import RigError
+from model.files import read_toml, write_text
+
+__all__ = ["Symbol", "SYMBOLS", "NAMES", "PAPER_VALUES", "Params", "validate", "paper_params",
+           "params_from_mapping", "load_params", "params_to_toml", "save_params"]
 
 
 @dataclass(frozen=True)
@@ -149,8 +153,6 @@ class Params:
 
     def with_effect(self, name: str, **values: float) -> "Params":
         """A copy with effect ``name`` switched on (catalogue defaults for values not given)."""
-        from model.effects import effect_by_name
-
         effect = effect_by_name(name)
         merged = {p.key: p.default for p in effect.params}
         merged.update(self.effects.get(name, {}))
@@ -191,8 +193,6 @@ def validate(p: Params, path: object = None) -> None:
     if p.b1 > p.b:
         raise RigError(f"the rod's centre of mass b1 = {p.b1} m lies beyond its length b = {p.b} m",
                        path=path, field="b1")
-    from model.effects import validate_effects
-
     validate_effects(p.effects, path=path)
 
 
@@ -233,12 +233,7 @@ def params_from_mapping(data: Mapping, path: object = None) -> Params:
 
 def load_params(path: str | os.PathLike) -> Params:
     """Read a parameter set from TOML; errors name the file and the key."""
-    from model.files import read_toml
-
-    path = Path(path)
-    if not path.exists():
-        raise RigError("no such parameter file", path=path)
-    return params_from_mapping(read_toml(path), path=path)
+    return params_from_mapping(read_toml(path, "parameter file"), path=path)
 
 
 def _fmt(value: float) -> str:
@@ -247,8 +242,6 @@ def _fmt(value: float) -> str:
 
 def params_to_toml(p: Params, header: str = "") -> str:
     """The TOML text of a parameter set, with the unit and meaning of every value."""
-    from model.effects import effect_by_name
-
     lines = []
     for line in header.splitlines():
         lines.append(f"# {line}".rstrip())
@@ -268,22 +261,5 @@ def params_to_toml(p: Params, header: str = "") -> str:
 
 
 def save_params(p: Params, path: str | os.PathLike, header: str = "", *, force: bool = True) -> Path:
-    """Write a parameter set as TOML, atomically (temp file, then rename)."""
-    path = Path(path)
-    if path.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=path)
-    write_text_atomic(path, params_to_toml(p, header))
-    return path
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write text to a temp file beside ``path`` and rename it, so no half file is ever seen."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write a parameter set as TOML, atomically; an existing file only if ``force``."""
+    return write_text(path, params_to_toml(p, header), force)

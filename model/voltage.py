@@ -17,6 +17,9 @@ import numpy as np
 from numba import njit
 
 from model.errors import RigError
+from model.files import read_toml
+
+__all__ = ["VoltageProfile", "as_profile", "load_profile", "voltage_at", "segment"]
 
 
 @dataclass(frozen=True)
@@ -175,10 +178,5 @@ def segment(t, knot_t, knot_u, before):
 
 def load_profile(path) -> VoltageProfile:
     """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see examples/profiles/)."""
-    from pathlib import Path
-
-    from model.files import read_toml
-
-    path = Path(path)
-    data = read_toml(path)
+    data = read_toml(path, "profile file")
     return VoltageProfile.from_mapping(data.get("profile", data), path=path)

@@ -12,6 +12,7 @@ from typing import Optional
 import typer
 
 from model.errors import RigError
+from model.files import refuse_existing
 
 app = typer.Typer(
     help="Lab software for the DC-motor-driven pendulum on a slider-crank.",
@@ -40,14 +41,47 @@ def user_errors(func):
 def import_cmd(
     csv_path: Path = typer.Argument(..., help="CSV file with the columns time_s,theta_rad,phi_rad,voltage_V."),
     out: Path = typer.Argument(..., help="HDF5 recording to write."),
+    counts_per_rev: str = typer.Option(
+        None, "--counts-per-rev",
+        help="The encoders' resolution: one value for both, or THETA,PHI. Without it the step is found in the "
+             "data (and said)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
 ):
     """Import a CSV file (time_s,theta_rad,phi_rad,voltage_V) as an HDF5 recording."""
+    import dataclasses
+    import math
+
+    from pipeline.data.noise import detect_step
     from pipeline.data.recording import import_csv, write_recording
 
+    encoder = _counts_option(counts_per_rev) if counts_per_rev is not None else None
+    refuse_existing(out, force)
     rec = import_csv(csv_path)
+    if encoder is not None:
+        rec = dataclasses.replace(rec, meta=dataclasses.replace(rec.meta, encoder=encoder))
     write_recording(out, rec, force=force)
     typer.echo(f"wrote {out}: {len(rec)} samples")
+    if encoder is None:
+        for name, x in (("theta", rec.theta_rad), ("phi", rec.phi_rad)):
+            step = detect_step(x)
+            typer.echo(f"{name}: quantised, step {step:.4g} rad = 2 pi / {2 * math.pi / step:.6g} "
+                       "(found in the data; --counts-per-rev states it)" if step else
+                       f"{name}: not on a lattice of steps (unquantised, or noise after the encoder)")
+
+
+def _counts_option(text: str):
+    """--counts-per-rev: one positive integer, or two separated by a comma."""
+    from pipeline.data.recording import EncoderResolution
+
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (1, 2) or min(values) <= 0:
+        raise RigError(f"must be a positive integer or THETA,PHI (two of them), got {text!r}",
+                       field="--counts-per-rev")
+    return EncoderResolution(values[0], values[-1])
 
 
 @app.command("export")
@@ -96,8 +130,7 @@ def simulate_cmd(
     from pipeline.data.recording import EncoderResolution, write_recording
     from pipeline.data.simulation import simulate_recording
 
-    if out.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=out)
+    refuse_existing(out, force)  # before the long computation; the writer refuses too
     _check_sample_count(duration, rate)
     p = load_params_option(params)
     u = load_profile(profile) if profile is not None else u0
@@ -334,10 +367,10 @@ def identify_cmd(
 ):
     """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
     from model.params import save_params
-    from pipeline.fit.identify import identify, load_runs, result_header, write_report
+    from pipeline.data.runs import load_runs
+    from pipeline.fit.identify import identify, result_header, write_report
 
-    if out.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=out)
+    refuse_existing(out, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit, seed)
     start = load_params_option(init)
     recordings = load_runs(runs, config)
@@ -390,18 +423,17 @@ def diagnose_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
-    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose, summary_lines, write_report
-    from pipeline.fit.identify import load_runs
+    from pipeline.data.runs import load_runs
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.diagnosis.report import summary_lines, write_report
 
+    for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
+        refuse_existing(p, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit, None)
     start = load_params_option(params)
     recordings = load_runs(runs, config)
     names = tuple(c.strip() for c in candidates.split(",")) if candidates else None
     settings = DiagnoseSettings(candidates=names, refit=refit)
-    if not force:
-        for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
-            if p.exists():
-                raise RigError("exists; pass --force to overwrite", path=p)
     t0 = time.perf_counter()
     result = diagnose(recordings, start, config, settings,
                       progress=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
@@ -447,12 +479,12 @@ def compare_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
+    from pipeline.data.figures import save_figures
+    from pipeline.data.runs import load_runs
     from pipeline.dynamics.compare import compare, plot_comparison, save_comparison
-    from pipeline.fit.identify import load_runs
 
     out = out if out is not None else Path(f"{run.stem}.compare.json")
-    if out.exists() and not force:
-        raise RigError("exists; pass --force to overwrite", path=out)
+    refuse_existing(out, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit)
     (recording,) = load_runs([run], config)
     result = compare(recording, load_params_option(params), config, transient_s=transient)
@@ -472,7 +504,7 @@ def compare_cmd(
     typer.echo(f"wrote {out}")
     if report is not None:
         report.mkdir(parents=True, exist_ok=True)
-        for path in plot_comparison(result, report, force=force):
+        for path in save_figures(plot_comparison(result), report, force=force):
             typer.echo(f"wrote {path}")
 
 
@@ -484,10 +516,8 @@ THETA0_HELP = "Initial crank angle in rad (paper: -pi/2)."
 def _refuse_existing(paths, force: bool):
     """Refuse before any long computation if an output exists (and --force is not given)."""
     for path in paths:
-        if path is not None and Path(path).exists() and not force:
-            raise RigError("exists; pass --force to overwrite", path=path)
-        if path is not None and not Path(path).parent.is_dir():
-            raise RigError("directory does not exist", path=Path(path).parent)
+        if path is not None:
+            refuse_existing(path, force, need_dir=True)
 
 
 def _print_orbit(orbit):
@@ -518,6 +548,7 @@ def orbit_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """The steady state at one voltage, from the paper's initial state by default."""
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_orbit
     from pipeline.dynamics.steady import steady_orbit, write_orbit_json
 
@@ -533,8 +564,8 @@ def orbit_cmd(
         write_orbit_json(orbit, json_path, force=force)
         typer.echo(f"wrote {json_path}")
     if plot:
-        plot_orbit(plot, orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
-                   title=f"u0 = {u0:g} V after {transient:g} s: {_verdict(orbit)}", force=force)
+        save_figure(plot_orbit(orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
+                               title=f"u0 = {u0:g} V after {transient:g} s: {_verdict(orbit)}"), plot, force)
         typer.echo(f"wrote {plot}")
 
 
@@ -574,14 +605,15 @@ def portrait_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing PNG."),
 ):
     """Draw the phase portrait with Poincare points and the spectrum of phi for a recording."""
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_orbit
     from pipeline.data.recording import read_recording
     from pipeline.dynamics.steady import recording_orbit
 
     _refuse_existing([out], force)
     orbit = recording_orbit(read_recording(recording), transient_s=transient, source=str(recording))
-    plot_orbit(out, orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
-               title=f"{recording.name}: {_verdict(orbit)}", force=force)
+    save_figure(plot_orbit(orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
+                           title=f"{recording.name}: {_verdict(orbit)}"), out, force)
     typer.echo(f"wrote {out}: {_verdict(orbit)}")
 
 
@@ -659,6 +691,7 @@ def bifurcation_cmd(
 ):
     """Quasi-static sweep of u0 (paper Fig. 7): section points of phi, the class, period and K at each voltage."""
     from pipeline.dynamics.bifurcation import sweep, sweep_both
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_bifurcation
     from pipeline.dynamics.sweepfile import write_sweep, write_table_csv
 
@@ -682,7 +715,7 @@ def bifurcation_cmd(
     for sw in sweeps:
         write_sweep(out / f"sweep-{sw.direction}.h5", sw, force=force)
         write_table_csv(out / f"sweep-{sw.direction}.csv", sw.table(), force=force)
-    plot_bifurcation(out / "bifurcation.png", sweeps, force=force)
+    save_figure(plot_bifurcation(sweeps), out / "bifurcation.png", force)
     wall = sweeps[0].wall_s
     sim = sum(sw.simulated_s for sw in sweeps)
     for sw in sweeps:
@@ -719,6 +752,7 @@ def map_cmd(
 ):
     """Two-parameter map: an up-sweep of u0 for each value of a second parameter; class and K at each point."""
     from pipeline.dynamics.bifurcation import parameter_map
+    from pipeline.data.figures import save_figure
     from pipeline.dynamics.plots import plot_parameter_map
     from pipeline.dynamics.sweepfile import write_map, write_table_csv
 
@@ -736,7 +770,7 @@ def map_cmd(
                           workers=workers or None, progress=progress)
     write_map(targets[0], m, force=force)
     write_table_csv(targets[1], m.table(), force=force)
-    plot_parameter_map(targets[2], m, force=force)
+    save_figure(plot_parameter_map(m), targets[2], force)
     typer.echo(f"{len(vals)} x {len(m.u0_V)} points in {m.wall_s:.1f} s wall "
                f"({m.simulated_s / m.wall_s:.3g} simulated s per wall s); wrote map.h5, map.csv, map.png in {out}")
 

@@ -21,7 +21,9 @@ import pytest
 from model.errors import RigError
 from model.params import paper_params
 from pipeline.fit.config import paper_fit_config
-from pipeline.fit.identify import Objective, checkpoint_paths, identify, prepare_run
+from pipeline.data.runs import prepare_run
+from pipeline.fit.identify import checkpoint_paths, identify
+from pipeline.fit.objective import Objective
 from tests.identify_helpers import PAPER_U0_V, off_by, paper_runs
 
 DETERMINED_RTOL = 0.05   # "within a few percent"
@@ -74,10 +76,10 @@ def test_fast_recovery_of_a_subset_flags_the_rod_inertia():
 
 
 @pytest.fixture(scope="module")
-def tiny():
+def tiny(paper_recordings):
     """Three 2 s runs and a fit of three parameters with few iterations: the bookkeeping, not the accuracy."""
     cfg = config_fitting(["K_M", "C_O", "r"], 1.0, n_rounds=2, maxiter_full=25, maxiter_boot=10)
-    runs = runs_of(paper_runs(2.0), cfg)
+    runs = runs_of(paper_recordings(2.0), cfg)
     return cfg, runs, off_by(paper_params(), cfg.names, 0.1)
 
 
