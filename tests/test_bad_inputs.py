@@ -130,9 +130,6 @@ def test_a_sample_count_that_does_not_fit_in_memory_is_refused_before_allocating
     ("chaos", "{run}", "--json", "{d}", "--force"),
     ("portrait", "{run}", "--out", "{d}", "--force"),
 ])
-# strict: an XPASS fails, so the marker goes when the outputs move onto model.files.atomic_path
-@pytest.mark.xfail(strict=True, reason="the output checks of rig/cli.py and the writers of pipeline/data/recording.py "
-                   "are being moved onto model.files (refuse_existing refuses a directory) on another branch")
 def test_an_output_that_is_a_directory_is_refused_even_with_force(tmp_path, run_h5, command):
     (tmp_path / "outdir").mkdir()
     args = [a.format(d=tmp_path / "outdir", run=run_h5) for a in command]

@@ -408,31 +408,32 @@ def _check_whole(path: Path) -> None:
     """
     size = path.stat().st_size
     if size == 0:
-        raise RigError("empty file (0 bytes): not a recording", path=path)
+        raise RigError("cannot open as HDF5: empty file (0 bytes), not a recording", path=path)
     with open(path, "rb") as handle:
         head = handle.read(48)
     if not head.startswith(_HDF5_SIGNATURE):
-        raise RigError("not an HDF5 file (no HDF5 signature at its start); a recording is HDF5, see docs/format.md",
+        raise RigError("cannot open as HDF5: not an HDF5 file (no HDF5 signature at its start); a recording is "
+                       "HDF5, see docs/format.md",
                        path=path)
     version, offset_size = head[8], head[9]
     if version in (2, 3) and offset_size == 8 and len(head) >= 36:
         base, _extension, end = (int.from_bytes(head[12 + 8 * k:20 + 8 * k], "little") for k in range(3))
         if base + end > size:
-            raise RigError(f"truncated: {size} bytes of the {base + end} its header records (a copy cut short "
-                           f"or a full disk); {_RECOVER_HINT}", path=path)
+            raise RigError(f"cannot open as HDF5: truncated, {size} bytes of the {base + end} its header records "
+                           f"(a copy cut short or a full disk); {_RECOVER_HINT}", path=path)
 
 
 def _open_error(exc: OSError, path: Path) -> RigError:
     """The reason HDF5 gives, in a user's words."""
     text = str(exc)
     if "truncated file" in text:
-        return RigError(f"truncated (HDF5: {text.split('(', 1)[-1].rstrip(')')}); a copy cut short or a full "
+        return RigError(f"cannot open as HDF5: truncated (HDF5: {text.split('(', 1)[-1].rstrip(')')}); a copy cut short or a full "
                         f"disk; {_RECOVER_HINT}", path=path)
     if "already open for write" in text or "consistency flags" in text:
-        return RigError("not closed: its writer died or is still writing (a .partial file under another name); "
+        return RigError("cannot open as HDF5: not closed, its writer died or is still writing (a .partial file under another name); "
                         f"{_RECOVER_HINT}, or read the writer's RUN.h5.partial", path=path)
     if "signature" in text:
-        return RigError("not an HDF5 file; a recording is HDF5, see docs/format.md", path=path)
+        return RigError("cannot open as HDF5: not an HDF5 file; a recording is HDF5, see docs/format.md", path=path)
     return RigError(f"cannot open as HDF5: {text}", path=path)
 
 
