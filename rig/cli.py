@@ -254,7 +254,6 @@ def acquire_cmd(
     choice = find_rig_config(config, template_allowed=sim)
     config = choice.path
     cfg = load_rig_config(config)
-    typer.echo(f"rig config: {choice.describe()}")
     u = load_profile(profile) if profile is not None else VoltageProfile.step(voltage)
     p = load_params_option(params) if sim else None
     if dry_run:
@@ -264,7 +263,7 @@ def acquire_cmd(
         else:
             report = acq.dry_run(cfg, u, duration, out, force=force)
         plan = report.plan
-        typer.echo(f"config {config}: ok; profile {plan.profile.min_V:g} .. {plan.profile.max_V:g} V within "
+        typer.echo(f"rig config: {choice.describe()}: ok; profile {plan.profile.min_V:g} .. {plan.profile.max_V:g} V within "
                    f"{cfg.supply.u_min_V:g} .. {cfg.supply.u_max_V:g} V; {plan.lead_in_s:g} s lead-in + "
                    f"{plan.duration_s:g} s")
         typer.echo(f"encoder: {report.encoder.identity} (protocol {report.encoder.version[0]}."
@@ -274,6 +273,7 @@ def acquire_cmd(
         typer.echo("dry run: nothing was switched on")
         return
     typer.echo(f"recording to {out} (raw log {acq.rawlog_path(out)}); Ctrl-C stops safely")
+    typer.echo(f"rig config: {choice.describe()}")
     sys.stdout.flush()
     # which file the limits came from, for whoever reads the recording later
     used = toml_tables([("run.config", {"file": str(choice.path), "origin": choice.origin})])
