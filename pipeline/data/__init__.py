@@ -15,6 +15,7 @@ _WHERE = {
     "signals": ("AngleSeries", "angle_series", "uniform_grid", "filter_speed", "filter_coefficients"),
     "runs": ("Run", "prepare_run", "load_runs", "profile_from_samples", "parse_profile", "switch_off_time",
              "simulate_on_grids", "on_grid"),
+    "figures": ("save_figure", "save_figures", "new_figure"),
 }
 _MODULE = {name: module for module, names in _WHERE.items() for name in names}
 

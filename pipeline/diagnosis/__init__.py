@@ -8,15 +8,19 @@ from __future__ import annotations
 import importlib
 
 _WHERE = {
-    "diagnose": ("diagnose", "Diagnosis", "DiagnoseSettings", "Candidate"),
+    # not diagnose() nor screen() themselves: a package attribute named like a submodule becomes the module
+    # once that is imported; use ``from pipeline.diagnosis.diagnose import diagnose``
+    "diagnose": ("Diagnosis", "DiagnoseSettings", "Candidate"),
     "report": ("report_json", "write_report", "summary_lines"),
     "motion": ("measured_motion", "SignatureScore", "signature_scores"),
     "fits": ("Fit", "fit_model"),
     "noise": ("Remeasured", "remeasure", "noise_objective", "Leftover", "leftover"),
-    "screen": ("Screen", "screen"),
+    "screen": ("Screen",),
     "validation": ("HeldOut", "predict", "paired_z", "run_gains", "held_out_objective", "LeaveOneOut",
                    "leave_one_out"),
     "residuals": ("RunResiduals", "NoiseLevel", "run_residuals", "noise_level"),
+    "plots": ("plot_residuals", "plot_signatures", "plot_harmonics", "plot_candidates", "plot_models",
+              "plot_leftovers"),
 }
 _MODULE = {name: module for module, names in _WHERE.items() for name in names}
 

@@ -17,9 +17,12 @@ _WHERE = {
                   "trapezoid_weights", "point_residuals"),
     "least_squares": ("trust_region", "LeastSquares", "residual_covariance", "standard_errors",
                       "integrated_autocorrelation"),
-    "bootstrap_restart": ("bootstrap_restart", "RestartSettings", "RestartResult", "Progress"),
-    "identify": ("identify", "IdentifyResult", "StageResult", "FitProgress", "Sensitivity", "sensitivity", "Polish",
+    # not bootstrap_restart() nor identify() themselves: a package attribute named like a submodule becomes the
+    # module once that is imported; use ``from pipeline.fit.identify import identify``
+    "bootstrap_restart": ("RestartSettings", "RestartResult", "Progress"),
+    "identify": ("IdentifyResult", "StageResult", "FitProgress", "Sensitivity", "sensitivity", "Polish",
                  "polish", "checkpoint_paths", "result_summary", "result_header", "fit_series", "write_report"),
+    "plots": ("plot_fit", "plot_restart_history", "plot_spectra", "plot_section_points"),
 }
 _MODULE = {name: module for module, names in _WHERE.items() for name in names}
 
