@@ -15,6 +15,7 @@ on. Velocities and extra states use ``atol + rtol * |y|`` as scipy does.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -100,36 +101,40 @@ def _eval(y, p, u, K, s):
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
-    """One step of size h from (t, y) with y'(t) in K[0]; fills K, y_new; returns the error norm."""
-    n = y.shape[0]
+def _stage(A, C, s, t, y, h, p, ua, du, ta, K, ytmp, n):
+    """Row s of K: the slope at y + h sum_j A[s, j] K[j], t + C[s] h."""
+    for i in range(n):
+        acc = 0.0
+        for j in range(s):
+            acc += A[s, j] * K[j, i]
+        ytmp[i] = y[i] + h * acc
+    _eval(ytmp, p, ua + du * (t + C[s] * h - ta), K, s)
+
+
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
+def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol, n):
+    """One step of size h from (t, y) with y'(t) in K[0]; fills K, y_new; returns the error norm.
+
+    method and n are compile-time constants of the kernel (see :func:`_kernel`). The
+    stages stay one loop around one inlined right-hand side: written out, each
+    stage would inline its own copy and numba's compile time and memory grow
+    past minutes and gigabytes.
+    """
     ns = _NS45 if method == RK45 else _NS
+    A = _A45 if method == RK45 else _A
+    C = _C45 if method == RK45 else _C
+    Bw = _B45 if method == RK45 else _B
     for s in range(1, ns + 1):
         if s < ns:
-            for i in range(n):
-                acc = 0.0
-                if method == RK45:
-                    for j in range(s):
-                        acc += _A45[s, j] * K[j, i]
-                    ts = t + _C45[s] * h
-                else:
-                    for j in range(s):
-                        acc += _A[s, j] * K[j, i]
-                    ts = t + _C[s] * h
-                ytmp[i] = y[i] + h * acc
+            _stage(A, C, s, t, y, h, p, ua, du, ta, K, ytmp, n)
         else:  # the new point; its slope is row ns of K (first same as last)
             for i in range(n):
                 acc = 0.0
-                if method == RK45:
-                    for j in range(ns):
-                        acc += _B45[j] * K[j, i]
-                else:
-                    for j in range(ns):
-                        acc += _B[j] * K[j, i]
+                for j in range(ns):
+                    acc += Bw[j] * K[j, i]
                 y_new[i] = y[i] + h * acc
                 ytmp[i] = y_new[i]
-            ts = t + h
-        _eval(ytmp, p, ua + du * (ts - ta), K, s)
+            _eval(ytmp, p, ua + du * (t + h - ta), K, ns)
     if method == RK45:
         acc = 0.0
         for i in range(n):
@@ -155,13 +160,12 @@ def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
+def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd, n):
     """The coefficients Fd of the continuous extension over the last step; returns the extra evaluations.
 
     RK45: Fd[r] = h (K^T P)[:, r], the power-basis coefficients of x^(r+1).
     DOP853: Fd[0..6] as scipy's Dop853DenseOutput, after three extra stages.
     """
-    n = y.shape[0]
     if method == RK45:
         for i in range(n):
             for r in range(4):
@@ -171,12 +175,7 @@ def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
                 Fd[r, i] = h * acc
         return 0
     for s in range(_NS + 1, _NSX):
-        for i in range(n):
-            acc = 0.0
-            for j in range(s):
-                acc += _A[s, j] * K[j, i]
-            ytmp[i] = y[i] + h * acc
-        _eval(ytmp, p, ua + du * (t + _C[s] * h - ta), K, s)
+        _stage(_A, _C, s, t, y, h, p, ua, du, ta, K, ytmp, n)
     for i in range(n):
         dlt = y_new[i] - y[i]
         Fd[0, i] = dlt
@@ -270,14 +269,31 @@ def _grow(ev, n_ev):
     return bigger
 
 
-@njit(cache=True, nogil=True, error_model='numpy')
-def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap,
-           max_steps, n_comp):
-    """Integrate from t0 to t1; returns the first n_comp state components on the grid t0 + i dt_out,
-    events and counters."""
-    n = y0.shape[0]
+@functools.cache
+def _kernel(method: int, n: int):
+    """The integrator compiled for one method and one number of states n.
+
+    Both are constants of the compiled code (closure variables), so every loop
+    over stages and components has a fixed length that the compiler unrolls,
+    and the other method's branches are gone. numba caches each variant on disk.
+    """
     ns = _NS45 if method == RK45 else _NS
     exponent = -1.0 / (_ERROR_ORDER[method] + 1)
+
+    @njit(cache=True, nogil=True, error_model='numpy')
+    def solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+              n_comp):
+        """Integrate from t0 to t1; returns the first n_comp state components on the grid t0 + i dt_out,
+        events and counters."""
+        return _solve(method, n, ns, exponent, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out,
+                      want_events, ev_cap, max_steps, n_comp)
+
+    return solve
+
+
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
+def _solve(method, n, ns, exponent, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events,
+           ev_cap, max_steps, n_comp):
     y = y0.copy()
     y_new = np.empty(n)
     ytmp = np.empty(n)
@@ -337,7 +353,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
                 if t_new >= seg_end or seg_end - t_new < min_step:
                     t_new = seg_end
                 h = t_new - t
-                err = _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol)
+                err = _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol, n)
                 nfev += ns
                 if err < 1.0:
                     if err == 0.0:
@@ -370,7 +386,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
             kb = math.floor((y_new[0] + th_off) / TWO_PI)
             crossed = want_events and ka != kb
             if crossed or (io < n_out and t0 + io * dt_out <= t_new):
-                nfev += _dense(method, t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd)
+                nfev += _dense(method, t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd, n)
             if crossed:
                 up = kb > ka
                 kk = ka + 1 if up else ka
@@ -553,12 +569,13 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     else:
         edges = np.linspace(t0, t1, pieces + 1)
         bounds = [(a, b, 0) for a, b in zip(edges[:-1], edges[1:])]
+    solve = _kernel(code, n)
     outs, evs = [], []
     nfev = nsteps = nrej = 0
     status, h, y_fin, t_fin = STATUS_OK, 0.0, y, t0
     for k, (a, b, m) in enumerate(bounds):
-        out, ev, y_fin, t_fin, nf, ns, nr, status, h = _solve(
-            code, p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
+        out, ev, y_fin, t_fin, nf, ns, nr, status, h = solve(
+            p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
             bool(sections), 64, int(max_steps) - nsteps, n if velocities else 2)
         outs.append(out if k == 0 else out[:, 1:])
         evs.append(ev)
