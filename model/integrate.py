@@ -15,7 +15,6 @@ on. Velocities and extra states use ``atol + rtol * |y|`` as scipy does.
 """
 from __future__ import annotations
 
-import functools
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -269,26 +268,61 @@ def _grow(ev, n_ev):
     return bigger
 
 
-@functools.cache
-def _kernel(method: int, n: int):
-    """The integrator compiled for one method and one number of states n.
-
-    Both are constants of the compiled code (closure variables), so every loop
-    over stages and components has a fixed length that the compiler unrolls,
-    and the other method's branches are gone. numba caches each variant on disk.
-    """
+# The integrator compiled once per method and number of states (4, or 5 with
+# motor-inductance): both are constants in each variant, so the loops over
+# components have a fixed length that the compiler unrolls and the other
+# method's branches are gone. Top-level functions, not closures made by a
+# factory: numba's disk cache of closures returning arrays fails on reload.
+def _variant(method, n):
     ns = _NS45 if method == RK45 else _NS
-    exponent = -1.0 / (_ERROR_ORDER[method] + 1)
+    return method, n, ns, -1.0 / (_ERROR_ORDER[method] + 1)
 
-    @njit(cache=True, nogil=True, error_model='numpy')
-    def solve(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
-              n_comp):
-        """Integrate from t0 to t1; returns the first n_comp state components on the grid t0 + i dt_out,
-        events and counters."""
-        return _solve(method, n, ns, exponent, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out,
-                      want_events, ev_cap, max_steps, n_comp)
 
-    return solve
+_RK45_4 = _variant(RK45, 4)
+_RK45_5 = _variant(RK45, 5)
+_DOP853_4 = _variant(DOP853, 4)
+_DOP853_5 = _variant(DOP853, 5)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_rk45_4(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                  n_comp):
+    return _solve(_RK45_4[0], _RK45_4[1], _RK45_4[2], _RK45_4[3], p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first,
+                  n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_rk45_5(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                  n_comp):
+    return _solve(_RK45_5[0], _RK45_5[1], _RK45_5[2], _RK45_5[3], p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first,
+                  n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_dop853_4(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                    n_comp):
+    return _solve(_DOP853_4[0], _DOP853_4[1], _DOP853_4[2], _DOP853_4[3], p, kt, ku, ub, y0, t0, t1, rtol, atol,
+                  h_first, n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_dop853_5(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                    n_comp):
+    return _solve(_DOP853_5[0], _DOP853_5[1], _DOP853_5[2], _DOP853_5[3], p, kt, ku, ub, y0, t0, t1, rtol, atol,
+                  h_first, n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+_KERNELS = {(RK45, 4): _solve_rk45_4, (RK45, 5): _solve_rk45_5, (DOP853, 4): _solve_dop853_4,
+            (DOP853, 5): _solve_dop853_5}
+
+
+def _kernel(method: int, n: int):
+    """The compiled integrator for one method and n states: returns the first n_comp components on the
+    grid t0 + i dt_out, the events and the counters."""
+    try:
+        return _KERNELS[(method, n)]
+    except KeyError:
+        raise RigError(f"the simulator is compiled for 4 or 5 states, not {n}", field="effects") from None
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
