@@ -177,6 +177,6 @@ def segment(t, knot_t, knot_u, before):
 
 
 def load_profile(path) -> VoltageProfile:
-    """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see configs/)."""
+    """A voltage profile from a TOML file (``kind = "step" | "ramp" | "steps" | "table"``, see examples/profiles/)."""
     data = read_toml(path, "profile file")
     return VoltageProfile.from_mapping(data.get("profile", data), path=path)

@@ -106,7 +106,7 @@ def load_params_option(path: Path | None):
     return paper_params() if path is None else load_params(path)
 
 
-PARAMS_HELP = "Parameter set (TOML, see configs/params/paper.toml); default: the paper's."
+PARAMS_HELP = "Parameter set (TOML, the layout of model/paper.toml); default: the paper's."
 
 
 @app.command("simulate")
@@ -131,6 +131,7 @@ def simulate_cmd(
     from pipeline.data.simulation import simulate_recording
 
     refuse_existing(out, force)  # before the long computation; the writer refuses too
+    _check_sample_count(duration, rate)
     p = load_params_option(params)
     u = load_profile(profile) if profile is not None else u0
     encoder = EncoderResolution(counts, counts) if counts else None
@@ -150,6 +151,30 @@ def simulate_cmd(
     speed = (rec.theta_rad[-1] - rec.theta_rad[len(rec) // 2]) / (rec.time_s[-1] - rec.time_s[len(rec) // 2])
     typer.echo(f"wrote {out}: {duration:g} s at {rate:g} Hz ({len(rec)} samples); "
                f"mean crank speed over the second half {speed:.3f} rad/s")
+
+
+# float64 values held per sample while a simulation becomes a recording: the
+# integrator's state and output (t, 4 states, u) and the recording's copies
+_BYTES_PER_SAMPLE = 16 * 8
+
+
+def _check_sample_count(duration_s: float, rate_hz: float) -> None:
+    """RigError before anything is allocated if the samples of a simulation would not fit in memory."""
+    import math
+
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise RigError(f"must be a positive number of Hz, got {rate_hz:g}", field="--rate")
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise RigError(f"must be a positive number of s, got {duration_s:g}", field="--duration")
+    n = duration_s * rate_hz + 1
+    try:
+        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not on Linux: assume 4 GiB
+        free = 4 << 30
+    if n * _BYTES_PER_SAMPLE > free:
+        raise RigError(f"{n:.3g} samples ({duration_s:g} s at {rate_hz:g} Hz) need about "
+                       f"{n * _BYTES_PER_SAMPLE / 2**30:.3g} GiB of memory, {free / 2**30:.3g} GiB are free; "
+                       f"lower --rate or --duration", field="--rate")
 
 
 def _serve(rig, *lines: str) -> None:
@@ -200,9 +225,10 @@ def _stderr_line(text: str) -> None:
 def acquire_cmd(
     out: Path = typer.Option(..., "--out", help="HDF5 recording to write; its raw log goes beside it (OUT.raw)."),
     config: Optional[Path] = typer.Option(None, "--config", help="Rig config: ports, encoders, limits "
-                                          "(default: configs/rig.toml here, else the shipped one)."),
+                                          "(default: $RIG_CONFIG, else the user's, see `rig config show`; "
+                                          "--sim falls back to the shipped template)."),
     voltage: float = typer.Option(-9.0, "--voltage", help="Step voltage in V (ignored with --profile)."),
-    profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (configs/profiles/)."),
+    profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (examples/profiles/)."),
     duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing recording and raw log."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Check config, profile and devices; switch nothing on."),
@@ -219,15 +245,16 @@ def acquire_cmd(
 
     from model.voltage import VoltageProfile, load_profile
     from rig import acquire as acq
-    from rig.config import load_rig_config
+    from rig.config import load_rig_config, toml_tables
+    from rig.config_lookup import find_rig_config
     from rig.live import LiveDisplay
 
     if not sim and (params is not None or reveal_params or speed != 1.0):
         raise RigError("--params, --speed and --reveal-params apply only with --sim", field="--sim")
-    if config is None:
-        here = Path("configs") / "rig.toml"
-        config = here if here.exists() else Path(__file__).resolve().parents[1] / "configs" / "rig.toml"
+    choice = find_rig_config(config, template_allowed=sim)
+    config = choice.path
     cfg = load_rig_config(config)
+    typer.echo(f"rig config: {choice.describe()}")
     u = load_profile(profile) if profile is not None else VoltageProfile.step(voltage)
     p = load_params_option(params) if sim else None
     if dry_run:
@@ -248,7 +275,9 @@ def acquire_cmd(
         return
     typer.echo(f"recording to {out} (raw log {acq.rawlog_path(out)}); Ctrl-C stops safely")
     sys.stdout.flush()
-    kw = dict(force=force, notify=_stderr_line, restore_signals=False)
+    # which file the limits came from, for whoever reads the recording later
+    used = toml_tables([("run.config", {"file": str(choice.path), "origin": choice.origin})])
+    kw = dict(force=force, notify=_stderr_line, restore_signals=False, notes_toml=used)
     state = None
     try:
         with LiveDisplay() as display:
@@ -309,7 +338,7 @@ def replay_cmd(
     _serve(rig, f"replaying {rig.n_samples} samples at {rig.rate_hz:g} Hz x {speed:g} after START")
 
 
-FIT_HELP = "Fit config (TOML, see configs/fit.toml); default: the paper's choice."
+FIT_HELP = "Fit config (TOML, the layout of pipeline/fit/fit.toml); default: the paper's choice."
 
 
 def _fit_config_option(path: Path | None, seed: int | None = None):
@@ -327,7 +356,7 @@ def _duration(seconds: float) -> str:
 @user_errors
 def identify_cmd(
     runs: list[Path] = typer.Argument(..., help="Recordings (HDF5) to fit, e.g. the paper's three step runs."),
-    out: Path = typer.Option(..., "--out", help="Fitted parameter set to write (TOML, the keys of configs/params/paper.toml)."),
+    out: Path = typer.Option(..., "--out", help="Fitted parameter set to write (TOML, the keys of model/paper.toml)."),
     init: Path = typer.Option(None, "--init", help="Start parameter set (TOML); default: the paper's values."),
     fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
     seed: int = typer.Option(None, "--seed", help="Seed of the bootstrap resamples (overrides the fit config)."),
@@ -705,7 +734,7 @@ def bifurcation_cmd(
 @user_errors
 def map_cmd(
     out: Path = typer.Option(..., "--out", help="Directory for map.h5, map.csv and map.png."),
-    param: str = typer.Option(..., "--param", help="Second parameter (a name of configs/params/paper.toml, e.g. r or M_B)."),
+    param: str = typer.Option(..., "--param", help="Second parameter (a name of model/paper.toml, e.g. r or M_B)."),
     values: str = typer.Option(..., "--values", help="Its values, comma-separated, in its SI unit."),
     u0_min: float = typer.Option(-12.0, "--u0-min", help="Low end of the u0 range, V."),
     u0_max: float = typer.Option(-8.0, "--u0-max", help="High end of the u0 range, V."),
@@ -744,6 +773,116 @@ def map_cmd(
     save_figure(plot_parameter_map(m), targets[2], force)
     typer.echo(f"{len(vals)} x {len(m.u0_V)} points in {m.wall_s:.1f} s wall "
                f"({m.simulated_s / m.wall_s:.3g} simulated s per wall s); wrote map.h5, map.csv, map.png in {out}")
+
+
+# ------------------------------------------------------------ the rig configuration
+
+config_app = typer.Typer(help="The rig configuration: where it is looked up, the one in force, a fresh one.",
+                         no_args_is_help=True)
+app.add_typer(config_app, name="config")
+
+
+@config_app.command("init")
+@user_errors
+def config_init_cmd(
+    out: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: the user's config directory, "
+                                       "where `rig acquire` looks)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing config."),
+):
+    """Write the shipped template (the paper's rig, default ports, +-12 V) to edit for this lab's rig."""
+    from model.files import write_text
+    from rig.config_lookup import TEMPLATE, user_config_path
+
+    out = out if out is not None else user_config_path()
+    write_text(out, TEMPLATE.read_text(encoding="utf-8"), force=force)
+    typer.echo(f"wrote {out}: edit the ports, the encoders' directions and zeros and the supply's limits; "
+               f"`rig config show` prints the config in force")
+
+
+@config_app.command("show")
+@user_errors
+def config_show_cmd(
+    config: Optional[Path] = typer.Option(None, "--config", help="Show this file (checked) instead of the lookup's."),
+):
+    """Print the rig config in force and where it came from (--config, $RIG_CONFIG, the user's, the template)."""
+    from rig.config import load_rig_config
+    from rig.config_lookup import ENV_VAR, find_rig_config, user_config_path
+
+    choice = find_rig_config(config, template_allowed=True)
+    load_rig_config(choice.path)  # a config that would not load is an error here, not at the rig
+    typer.echo(f"# rig config: {choice.describe()}")
+    if choice.origin == "the packaged template":
+        typer.echo(f"# only --sim and rig demo use the template; for the real rig run `rig config init` "
+                   f"(writes {user_config_path()}) or set {ENV_VAR}")
+    typer.echo(choice.path.read_text(encoding="utf-8"), nl=False)
+
+
+# ------------------------------------------------------------ what is installed, what a recording holds
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from pipeline.data.recording import library_versions, software_version
+
+        typer.echo(f"pendulum-rig {software_version()} ({library_versions()})")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the version (and those of numpy, scipy, numba, h5py) and exit."),
+):
+    pass
+
+
+def _one_line(text: str, width: int = 100) -> str:
+    flat = " ".join(line.split("#")[0].strip() for line in text.splitlines() if line.split("#")[0].strip())
+    return flat if len(flat) <= width else flat[: width - 3] + "..."
+
+
+@app.command("info")
+@user_errors
+def info_cmd(recording: Path = typer.Argument(..., help="HDF5 recording to describe.")):
+    """What a recording holds: status, duration, rate, encoders, profile, metadata, lost frames and CRC failures."""
+    import tomllib
+
+    from pipeline.data.recording import read_recording
+
+    rec = read_recording(recording)
+    m = rec.meta
+    duration = float(rec.time_s[-1] - rec.time_s[0]) if len(rec) else 0.0
+    rows = [
+        ("status", m.status),
+        ("source", m.source),
+        ("samples", f"{len(rec)} over {duration:.6g} s at {m.sample_rate_hz:g} Hz (nominal)"),
+        ("encoders", "none recorded" if m.encoder is None else
+         f"theta {m.encoder.theta_counts_per_rev}, phi {m.encoder.phi_counts_per_rev} counts/rev"
+         + ("; raw counts recorded" if rec.theta_counts is not None else "")),
+        ("profile", _one_line(m.voltage_profile) or "none recorded"),
+    ]
+    if m.initial is not None:
+        i = m.initial
+        rows.append(("initial state", f"theta {i.theta_rad:.6g} rad, phi {i.phi_rad:.6g} rad, theta_dot "
+                                      f"{i.theta_dot_rad_s:.6g} rad/s, phi_dot {i.phi_dot_rad_s:.6g} rad/s"))
+    s = m.stats
+    rows.append(("frames", "not recorded (not an acquisition)" if s is None else
+                 f"{s.frames} received, {s.lost_frames} lost in {s.gaps} gaps, {s.crc_failures} CRC failures"))
+    try:
+        run_config = tomllib.loads(m.config).get("run", {}).get("config", {}) if m.config else {}
+    except tomllib.TOMLDecodeError:
+        run_config = {}
+    if run_config:
+        rows.append(("rig config", f"{run_config.get('file')} (from {run_config.get('origin')})"))
+    rows.append(("parameters", "recorded" if m.params else "not recorded"))
+    if m.devices:
+        rows.append(("devices", _one_line(m.devices)))
+    rows += [("created", f"{m.created_utc} by pendulum-rig {m.software_version}"),
+             ("libraries", m.library_versions or "not recorded"),
+             ("format", m.format_version)]
+    typer.echo(f"{recording}")
+    for name, value in rows:
+        typer.echo(f"  {name:<14} {value}")
 
 
 if __name__ == "__main__":

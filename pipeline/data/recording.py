@@ -63,6 +63,23 @@ def software_version() -> str:
         return "unknown"
 
 
+LIBRARIES = ("numpy", "scipy", "numba", "h5py")
+"""The libraries whose versions can change the numbers in a recording or a result."""
+
+
+def library_versions() -> str:
+    """The installed versions of :data:`LIBRARIES`, e.g. ``"numpy 1.26.4, scipy 1.11.4, numba 0.59.1, h5py 3.10.0"``."""
+    from importlib import metadata
+
+    def version(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return ", ".join(f"{name} {version(name)}" for name in LIBRARIES)
+
+
 def utc_now() -> str:
     """The current time as ISO 8601 in UTC, to the second."""
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -145,6 +162,7 @@ class RecordingMeta:
     devices: str = ""
     stats: AcquisitionStats | None = None
     software_version: str = field(default_factory=software_version)
+    library_versions: str = field(default_factory=library_versions)  # "" in files written before it was recorded
     created_utc: str = field(default_factory=utc_now)
     format_version: str = FORMAT_VERSION
 
@@ -155,7 +173,7 @@ class RecordingMeta:
         _require(_is_real(rate) and math.isfinite(rate) and rate > 0,
                  f"must be a positive number of Hz, got {rate!r}", "sample_rate_hz")
         object.__setattr__(self, "sample_rate_hz", float(rate))
-        for name in ("voltage_profile", "params", "config", "devices", "software_version"):
+        for name in ("voltage_profile", "params", "config", "devices", "software_version", "library_versions"):
             _require(isinstance(getattr(self, name), str), "must be text", name)
         for name, kind in (("initial", InitialConditions), ("encoder", EncoderResolution),
                            ("stats", AcquisitionStats)):
@@ -290,7 +308,8 @@ def _with_path(exc: RigError, path) -> RigError:
 # Root attributes hold the metadata, root datasets the series; see docs/format.md.
 
 _TEXT_ATTRS = ("source", "status", "voltage_profile", "params", "config", "devices",
-               "software_version", "created_utc", "format_version")
+               "software_version", "library_versions", "created_utc", "format_version")
+_OPTIONAL_TEXT_ATTRS = ("library_versions",)  # added within format 1.0: absent from older files
 _INITIAL_ATTRS = {"theta_rad": "initial_theta_rad", "phi_rad": "initial_phi_rad",
                   "theta_dot_rad_s": "initial_theta_dot_rad_s", "phi_dot_rad_s": "initial_phi_dot_rad_s"}
 _ENCODER_ATTRS = {"theta_counts_per_rev": "theta_counts_per_rev", "phi_counts_per_rev": "phi_counts_per_rev"}
@@ -318,7 +337,9 @@ def _read_meta(f: h5py.File) -> RecordingMeta:
     _require(isinstance(tag, str) and tag == FORMAT,
              f"not a pendulum-rig recording (root attribute 'format' is {tag!r}, expected {FORMAT!r})", "format")
     _format_major(_attr(attrs, "format_version", str))
-    text = {name: _attr(attrs, name, str) for name in _TEXT_ATTRS}
+    text = {name: _attr(attrs, name, str) for name in _TEXT_ATTRS
+            if name in attrs or name not in _OPTIONAL_TEXT_ATTRS}
+    text.setdefault("library_versions", "")
     return RecordingMeta(
         sample_rate_hz=_attr(attrs, "sample_rate_hz", float),
         initial=_attr_group(attrs, _INITIAL_ATTRS, float, InitialConditions),
@@ -373,20 +394,65 @@ def _read_series(f: h5py.File, name: str, n: int, kind: str, truncate: bool) -> 
     return ds[:n]
 
 
-def read_recording(path) -> Recording:
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+_RECOVER_HINT = "if it was being recorded, `rig recover RUN.raw` rebuilds it from the raw log"
+
+
+def _check_whole(path: Path) -> None:
+    """RigError at once for a file that is empty, not HDF5, or shorter than its superblock says.
+
+    Reading with SWMR skips HDF5's own end-of-file check and retries, for
+    minutes, where a truncated file ends; this check comes first. It reads the
+    end-of-file address of a version 2/3 superblock (the layout this module
+    writes), at the start of the file.
+    """
+    size = path.stat().st_size
+    if size == 0:
+        raise RigError("empty file (0 bytes): not a recording", path=path)
+    with open(path, "rb") as handle:
+        head = handle.read(48)
+    if not head.startswith(_HDF5_SIGNATURE):
+        raise RigError("not an HDF5 file (no HDF5 signature at its start); a recording is HDF5, see docs/format.md",
+                       path=path)
+    version, offset_size = head[8], head[9]
+    if version in (2, 3) and offset_size == 8 and len(head) >= 36:
+        base, _extension, end = (int.from_bytes(head[12 + 8 * k:20 + 8 * k], "little") for k in range(3))
+        if base + end > size:
+            raise RigError(f"truncated: {size} bytes of the {base + end} its header records (a copy cut short "
+                           f"or a full disk); {_RECOVER_HINT}", path=path)
+
+
+def _open_error(exc: OSError, path: Path) -> RigError:
+    """The reason HDF5 gives, in a user's words."""
+    text = str(exc)
+    if "truncated file" in text:
+        return RigError(f"truncated (HDF5: {text.split('(', 1)[-1].rstrip(')')}); a copy cut short or a full "
+                        f"disk; {_RECOVER_HINT}", path=path)
+    if "already open for write" in text or "consistency flags" in text:
+        return RigError("not closed: its writer died or is still writing (a .partial file under another name); "
+                        f"{_RECOVER_HINT}, or read the writer's RUN.h5.partial", path=path)
+    if "signature" in text:
+        return RigError("not an HDF5 file; a recording is HDF5, see docs/format.md", path=path)
+    return RigError(f"cannot open as HDF5: {text}", path=path)
+
+
+def read_recording(path, *, live: bool | None = None) -> Recording:
     """Read and validate a recording (also a live or killed writer's ``.partial`` file).
 
+    live: follow a file a writer has open (HDF5 SWMR reading); by default only
+    for ``.partial`` files, the ones RecordingWriter writes. Other files are
+    read with HDF5's checks, so a truncated, empty or foreign file fails at once.
     Raises RigError naming the file and the field for anything missing or wrong.
     """
     path = Path(path)
     if not path.is_file():
-        raise RigError("no such file", path=path)
+        raise RigError("is a directory, not a recording" if path.is_dir() else "no such file", path=path)
+    live = path.name.endswith(PARTIAL_SUFFIX) if live is None else live
     try:
-        # swmr=True opens files a killed SWMR writer left marked as open, and
-        # reads the ones being written now; it reads ordinary files as well.
-        f = h5py.File(path, "r", swmr=True)
+        _check_whole(path)
+        f = h5py.File(path, "r", swmr=live)
     except OSError as exc:
-        raise RigError(f"cannot open as HDF5: {exc}", path=path) from None
+        raise _open_error(exc, path) from None
     try:
         with f:
             meta = _read_meta(f)
@@ -401,6 +467,9 @@ def read_recording(path) -> Recording:
             return Recording(meta=meta, **series, **counts)
     except RigError as exc:
         raise _with_path(exc, path) from None
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        # h5py's errors for bytes damaged inside the file (object headers, B-trees, chunks)
+        raise RigError(f"damaged: HDF5 cannot read it ({exc}); {_RECOVER_HINT}", path=path) from None
 
 
 def write_recording(path, rec: Recording, *, force: bool = False) -> Path:
@@ -581,7 +650,14 @@ def import_csv(csv_path, *, sample_rate_hz: float | None = None) -> Recording:
     csv_path = Path(csv_path)
     if not csv_path.is_file():
         raise RigError("no such file", path=csv_path)
+    try:
+        return _read_csv(csv_path, sample_rate_hz)
+    except UnicodeDecodeError as exc:
+        raise RigError(f"not a text file in UTF-8 (byte {exc.start}); a CSV file with the columns "
+                       f"{','.join(CSV_COLUMNS)} is expected", path=csv_path) from None
 
+
+def _read_csv(csv_path: Path, sample_rate_hz: float | None) -> Recording:
     def refuse(line: int, reason: str, column: str | None = None):
         raise RigError(f"line {line}: {reason}", path=csv_path, field=column)
 
