@@ -10,7 +10,7 @@ counts are the recording's own, or its angles converted with the given encoder a
 device goes silent, as a stalled stream.
 
 Acquiring a replay of a recording gives the same times, angles and counts back
-(tests/test_acquire.py); the recorded times are exact multiples of the tick, as
+(tests/rig/test_acquire.py); the recorded times are exact multiples of the tick, as
 every acquired recording's are.
 """
 from __future__ import annotations

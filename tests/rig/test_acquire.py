@@ -36,7 +36,7 @@ from rig.rawlog import CHUNK, EVENT, RawLogWriter, read_rawlog
 from rig.replay import ReplayRig
 from rig.simdevice import Faults, ModelPlant, SimRig
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 BASE = load_rig_config(REPO / "rig" / "rig.toml")
 AXIS = BASE.encoder.theta
 RATE = BASE.encoder.rate_hz

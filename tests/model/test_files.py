@@ -209,7 +209,7 @@ def test_table_defaults_and_numbers(tmp_path):
 
 # (command line, the existing output among the {t}/ paths); {t} is the test's directory. Each is
 # refused before anything is read or computed, so the inputs need not exist. import and export:
-# tests/test_recording.py::test_cli_refuses_to_overwrite_without_force.
+# tests/data/test_recording.py::test_cli_refuses_to_overwrite_without_force.
 COMMANDS = [
     ("simulate --out {t}/run.h5 --duration 1", "run.h5"),
     ("acquire --sim --out {t}/run.h5 --duration 0.5", "run.h5"),

@@ -11,7 +11,7 @@ import numpy as np
 from pipeline.data.recording import (AcquisitionStats, EncoderResolution, Recording, RecordingMeta, software_version,
                                      write_recording)
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def rig(cwd, *args) -> subprocess.CompletedProcess:

@@ -10,7 +10,7 @@ from model.errors import RigError
 from model.params import (NAMES, PAPER_VALUES, SYMBOLS, load_params, paper_params, params_to_toml,
                           save_params)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_paper_file_holds_the_papers_values_with_units():

@@ -13,7 +13,7 @@ from pipeline.data.recording import write_recording
 from rig.cli import app
 from tests.identify_helpers import PAPER_U0_V, off_by
 
-PAPER_TOML = Path(__file__).resolve().parents[1] / "model" / "paper.toml"
+PAPER_TOML = Path(__file__).resolve().parents[2] / "model" / "paper.toml"
 
 TINY_FIT = """
 [params]

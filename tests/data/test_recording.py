@@ -36,7 +36,7 @@ from pipeline.data.recording import (
 )
 from rig.cli import app
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SERIES = ("time_s", "theta_rad", "phi_rad", "voltage_V")
 
 

@@ -38,7 +38,7 @@ CASES = [
 ]
 
 
-FIT_TOML = Path(__file__).resolve().parents[1] / "pipeline" / "fit" / "fit.toml"
+FIT_TOML = Path(__file__).resolve().parents[2] / "pipeline" / "fit" / "fit.toml"
 
 
 def _quick_fit_config(tmp_path):

@@ -18,7 +18,7 @@ import pytest
 from pipeline.data.recording import read_recording
 from rig.config_lookup import TEMPLATE, find_rig_config, user_config_path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TIMEOUT_S = 300
 TIGHT = TEMPLATE.read_text().replace("u_min_V = -12.0", "u_min_V = -5.0")
 

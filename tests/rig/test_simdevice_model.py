@@ -22,7 +22,7 @@ from rig.devices import EncoderDevice, Supply
 from rig.protocol import Frames
 from rig.simdevice import ModelPlant, SimRig
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 AXIS = EncoderAxis(4000)
 
 

@@ -10,7 +10,7 @@ import pytest
 from model.errors import RigError
 from rig.config import EncoderAxis, load_rig_config
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SHIPPED = (REPO / "rig" / "rig.toml").read_text()
 
 

@@ -18,7 +18,7 @@ import pytest
 
 from pipeline.data.recording import Recording, RecordingMeta, RecordingWriter, write_recording
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TIMEOUT_S = 120  # far more than any of these needs; a hang (minutes at 0 % CPU) fails instead
 RATE_HZ = 3124.0
 NOT_UTF8 = "u0_V = -9.0  # caf\u00e9\n".encode("latin-1")  # a TOML file saved in Latin-1
