@@ -31,8 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from model import equations as eq  # noqa: E402
-from model.equations import accelerations, pack  # noqa: E402
+from model import layout as lay  # noqa: E402
+from model.equations import accelerations  # noqa: E402
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_Y0, simulate  # noqa: E402
+from model.layout import pack  # noqa: E402
 from model.params import paper_params  # noqa: E402
 
 U0 = -9.0
@@ -59,9 +61,9 @@ def chain_libm(states, p, repeats):
             ph = states[i, 1]
             s = math.sin(th)
             c = math.cos(th)
-            G = math.sqrt(1.0 - p[eq.D_K2] * s * s)
-            acc = (s + c + G + math.sin(ph) + math.cos(ph) + math.atan(p[eq.EPS_O] * states[i, 2])
-                   + math.atan(p[eq.EPS_S] * s * states[i, 2]) + math.atan(p[eq.EPS_B] * states[i, 3]))
+            G = math.sqrt(1.0 - p[lay.D_K2] * s * s)
+            acc = (s + c + G + math.sin(ph) + math.cos(ph) + math.atan(p[lay.EPS_O] * states[i, 2])
+                   + math.atan(p[lay.EPS_S] * s * states[i, 2]) + math.atan(p[lay.EPS_B] * states[i, 3]))
     return acc
 
 
@@ -75,7 +77,7 @@ def paper_accelerations(th, ph, thd, phd, u, p):
     m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = eq.inertia_terms(s, c, sph, cph, p)
     w1, w2 = eq.gravity(c, sph, p)
     r1, r2 = eq.resistance(thd, phd, F, p)
-    drive = p[eq.K_M] * u - p[eq.C_O] * thd
+    drive = p[lay.K_M] * u - p[lay.C_O] * thd
     b1 = drive - n11 * thd * thd - n12 * phd * phd - w1 - r1
     b2 = -n21 * thd * thd - w2 - r2
     inv_det = 1.0 / (m11 * m22 - m12 * m12)

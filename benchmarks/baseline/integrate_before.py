@@ -25,9 +25,10 @@ from numba import njit
 from scipy.integrate._ivp import dop853_coefficients as _dop
 from scipy.integrate._ivp.rk import RK45 as _RK45
 
-from model.effects import DELTA_PHI, DELTA_THETA, rest_angle
-from model.equations import accelerations, pack
+from model.effects import rest_angle
+from model.equations import accelerations
 from model.errors import RigError
+from model.layout import DELTA_PHI, DELTA_THETA, pack
 from model.params import Params
 from model.voltage import VoltageProfile, as_profile, segment, voltage_at
 
