@@ -1,4 +1,4 @@
-"""What an identification fits and how: the fit config (``configs/fit.toml``).
+"""What an identification fits and how: the fit config (``pipeline/fit/fit.toml``).
 
 Fitted quantities are named as in :mod:`pipeline.fit.space` (a symbol of the
 paper or ``effects.<effect>.<key>``), so a fit of the paper's model and a
@@ -14,6 +14,7 @@ itself is :class:`pipeline.fit.space.ParameterSpace` (:meth:`FitConfig.space`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from importlib.resources import files
 from pathlib import Path
 from typing import Mapping
 
@@ -26,7 +27,8 @@ from pipeline.fit.space import EFFECT_PREFIX, ParameterSpace, ParamSpec, param_v
 PAPER_HELD = ("m_b", "m_s", "m", "a", "b", "eps_O", "g")
 """Symbols the paper measured or assumed and held during its fit (Sect. 3); T_f is held too (an objective setting)."""
 
-PAPER_FIT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "fit.toml"
+PAPER_FIT_CONFIG = Path(str(files("pipeline.fit").joinpath("fit.toml")))
+"""The paper's fit config, shipped as package data beside this module (pyproject.toml, package-data)."""
 
 
 # ---------------------------------------------------------------------------
@@ -135,7 +137,7 @@ class FitConfig:
 
 
 def paper_fit_config() -> FitConfig:
-    """The paper's choice (``configs/fit.toml``): 14 fitted, 7 held, two stages, 800/200 iterations, K = 20."""
+    """The paper's choice (``pipeline/fit/fit.toml``): 14 fitted, 7 held, two stages, 800/200 iterations, K = 20."""
     return load_fit_config(PAPER_FIT_CONFIG)
 
 
@@ -152,7 +154,7 @@ _SCALE = (lambda v: v in ("log", "linear"), 'must be "log" or "linear"')
 
 
 def fit_config_from_mapping(data: Mapping, path=None) -> FitConfig:
-    """A FitConfig from a parsed TOML mapping (see configs/fit.toml for the layout)."""
+    """A FitConfig from a parsed TOML mapping (see pipeline/fit/fit.toml for the layout)."""
     root = Table(dict(data), path=path).only(_ROOT_TABLES, what="table")
     params = root.table("params", ("held", "fitted"))
     held = params.get("held", list, [])
