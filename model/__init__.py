@@ -22,7 +22,7 @@ modules that need them, and nothing is compiled at import.
 """
 from __future__ import annotations
 
-import importlib
+from model.lazy import lazy_exports
 
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "model.errors": ("RigError",),
@@ -38,20 +38,5 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "model.signatures": ("Motion", "Signature", "residual", "signature", "all_signatures", "motion_from_result",
                          "generalised_forces"),
 }
-_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 
-__all__ = list(_MODULE_OF)
-
-
-def __getattr__(name: str):
-    try:
-        module = _MODULE_OF[name]
-    except KeyError:
-        raise AttributeError(f"module 'model' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

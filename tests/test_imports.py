@@ -154,5 +154,5 @@ def test_the_model_package_exports_the_public_names_and_stays_cheap_to_import():
 
     for name in model.__all__:
         value = getattr(model, name)
-        home = importlib.import_module(model._MODULE_OF[name])
+        home = importlib.import_module(next(m for m, names in model._EXPORTS.items() if name in names))
         assert value is getattr(home, name) and name in home.__all__

@@ -6,7 +6,7 @@ HDF5, numba or integrator loaded until needed).
 """
 from __future__ import annotations
 
-import importlib
+from model.lazy import lazy_exports
 
 _WHERE = {
     "recording": ("Recording", "RecordingMeta", "InitialConditions", "EncoderResolution", "AcquisitionStats",
@@ -18,18 +18,6 @@ _WHERE = {
              "simulate_on_grids", "on_grid"),
     "figures": ("save_figure", "save_figures", "new_figure"),
 }
-_MODULE = {name: module for module, names in _WHERE.items() for name in names}
 
-__all__ = sorted(_MODULE)
-
-
-def __getattr__(name: str):
-    if name not in _MODULE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)
+__all__.sort()

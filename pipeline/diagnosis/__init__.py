@@ -5,7 +5,7 @@ one of its names is first used, so ``import pipeline.diagnosis`` stays cheap.
 """
 from __future__ import annotations
 
-import importlib
+from model.lazy import lazy_exports
 
 _WHERE = {
     # not diagnose() nor screen() themselves: a package attribute named like a submodule becomes the module
@@ -22,18 +22,6 @@ _WHERE = {
     "plots": ("plot_residuals", "plot_signatures", "plot_harmonics", "plot_candidates", "plot_models",
               "plot_leftovers"),
 }
-_MODULE = {name: module for module, names in _WHERE.items() for name in names}
 
-__all__ = sorted(_MODULE)
-
-
-def __getattr__(name: str):
-    if name not in _MODULE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)
+__all__.sort()

@@ -16,36 +16,23 @@ matplotlib, not the fit that :mod:`~pipeline.dynamics.compare` needs.
 """
 from __future__ import annotations
 
-from importlib import import_module
+from model.lazy import lazy_exports
 
-_MODULE_OF = {
-    **dict.fromkeys(("ZeroOneResult", "zero_one_test", "k_against_length", "k_against_step", "wrap_angle",
-                     "phi_on_circle", "subsample"), "chaos"),
-    **dict.fromkeys(("Sections", "poincare_points", "Spectrum", "power_spectrum", "SpectrumSummary",
-                     "summarize_spectrum", "SteadyState", "classify_steady_state", "same_attractor"), "orbits"),
-    **dict.fromkeys(("Settled", "settle", "mean_crank_speed", "SteadyOrbit", "steady_orbit", "recording_orbit",
-                     "write_orbit_json"), "steady"),
-    **dict.fromkeys(("SweepSettings", "SweepPoint", "Join", "Coexistence", "Sweep", "sweep", "sweep_both",
-                     "ParameterMap", "parameter_map"), "bifurcation"),
-    **dict.fromkeys(("write_sweep", "read_sweep", "write_map", "read_map", "write_table_csv"), "sweepfile"),
+_WHERE = {
+    "chaos": ("ZeroOneResult", "zero_one_test", "k_against_length", "k_against_step", "wrap_angle",
+        "phi_on_circle", "subsample"),
+    "orbits": ("Sections", "poincare_points", "Spectrum", "power_spectrum", "SpectrumSummary",
+        "summarize_spectrum", "SteadyState", "classify_steady_state", "same_attractor"),
+    "steady": ("Settled", "settle", "mean_crank_speed", "SteadyOrbit", "steady_orbit", "recording_orbit",
+        "write_orbit_json"),
+    "bifurcation": ("SweepSettings", "SweepPoint", "Join", "Coexistence", "Sweep", "sweep", "sweep_both",
+        "ParameterMap", "parameter_map"),
+    "sweepfile": ("write_sweep", "read_sweep", "write_map", "read_map", "write_table_csv"),
     # not compare() itself: ``pipeline.dynamics.compare`` is the module's name
-    **dict.fromkeys(("Comparison", "Side", "save_comparison", "plot_comparison"), "compare"),
-    **dict.fromkeys(("plot_phase_portrait", "plot_spectrum", "plot_orbit", "plot_pq", "plot_kc",
-                     "plot_k_vs_length", "plot_k_vs_step", "plot_bifurcation", "plot_parameter_map",
-                     "plot_orbit_grid", "plot_class_strips"), "plots"),
+    "compare": ("Comparison", "Side", "save_comparison", "plot_comparison"),
+    "plots": ("plot_phase_portrait", "plot_spectrum", "plot_orbit", "plot_pq", "plot_kc",
+        "plot_k_vs_length", "plot_k_vs_step", "plot_bifurcation", "plot_parameter_map",
+        "plot_orbit_grid", "plot_class_strips"),
 }
 
-__all__ = list(_MODULE_OF)
-
-
-def __getattr__(name: str):
-    module = _MODULE_OF.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value      # looked up once
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)

@@ -6,7 +6,7 @@ numba or integrator loaded until needed).
 """
 from __future__ import annotations
 
-import importlib
+from model.lazy import lazy_exports
 
 _WHERE = {
     "config": ("FitConfig", "FittedParam", "Stage", "PAPER_HELD", "load_fit_config", "paper_fit_config",
@@ -24,18 +24,6 @@ _WHERE = {
                  "polish", "checkpoint_paths", "result_summary", "result_header", "fit_series", "write_report"),
     "plots": ("plot_fit", "plot_restart_history", "plot_spectra", "plot_section_points"),
 }
-_MODULE = {name: module for module, names in _WHERE.items() for name in names}
 
-__all__ = sorted(_MODULE)
-
-
-def __getattr__(name: str):
-    if name not in _MODULE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_MODULE[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)
+__all__.sort()
