@@ -9,7 +9,7 @@ It writes only into that directory: three recordings (HDF5), the identified
 parameter set (TOML) and three figures (PNG), and prints where. Everything is
 short (6 s runs, a few fit iterations) so that it finishes in a minute or two;
 the paper's own identification (60 s runs, 800 iterations) is ``rig identify``
-with ``configs/fit.toml`` (docs/identify.md). docs/python.md explains each step.
+with ``pipeline/fit/fit.toml`` (docs/identify.md). docs/python.md explains each step.
 """
 from __future__ import annotations
 
