@@ -656,7 +656,9 @@ class SimRigProcess:
     speed, faults, ...). ``state()`` returns a SimState.
     """
 
-    START_TIMEOUT_S = 60.0  # a fresh machine compiles the integrator first
+    # A fresh machine compiles the integrator first: minutes on a loaded one. The wait goes on while the
+    # child lives (a child that died is reported at once), up to this bound, so nothing hangs for ever.
+    START_TIMEOUT_S = 900.0
 
     def __init__(self, params=None, **rig_kw):
         from model.params import paper_params, params_to_toml
@@ -676,7 +678,16 @@ class SimRigProcess:
                                  name="sim-rig", daemon=True)
         self._proc.start()
         child.close()
-        kind, value = self._receive(self.START_TIMEOUT_S)
+        deadline = time.monotonic() + self.START_TIMEOUT_S
+        while not self._conn.poll(1.0):
+            if not self._proc.is_alive():
+                kind, value = "error", f"its process ended (exit code {self._proc.exitcode})"
+                break
+            if time.monotonic() > deadline:
+                kind, value = "error", f"no answer within {self.START_TIMEOUT_S:g} s"
+                break
+        else:
+            kind, value = self._receive(0.0)
         if kind != "ready":
             self.stop()
             raise RuntimeError(f"the simulated rig did not start: {value}")
