@@ -34,6 +34,7 @@ __all__ = ["detect_step", "recording_steps", "white_noise_sigma", "noise_sigma",
 LATTICE_TOL = 0.02     # a difference is on the lattice when within this share of a step of a multiple of it
 LATTICE_SHARE = 0.99   # ... and the series is quantised when this share of its nonzero differences are
 MAX_DIVISOR = 16       # the step may be the smallest difference seen divided by up to this
+ZERO_TOL = 0.03       # the clean motion's quantisation within this share of the recording's power: no white noise
 _TRIM = 1e-3           # share of the largest fourth differences left out of the power (glitches)
 _D4 = np.array([1.0, -4.0, 6.0, -4.0, 1.0])  # the fourth difference; white noise's has variance 70 sigma^2
 
@@ -118,10 +119,11 @@ def white_noise_sigma(recorded, clean, step_rad: float | None, *, seed: int = 0,
     ``clean`` is the motion without noise (a model's simulation) on the
     recording's time grid. Returns the sigma at which ``measure(clean,
     step_rad, sigma)`` has the fourth-difference power of ``recorded``
-    (common random numbers, so the match is a smooth function of sigma); the
-    largest such sigma where several match (below a quarter of a step, noise
-    dithers the quantiser and can lower the power); 0 when none above a
-    thousandth of a step does.
+    (common random numbers, so the match is a smooth function of sigma). 0 when
+    the quantisation of the clean motion alone comes within 3 % of the
+    recording's power, or none above a thousandth of a step matches; else the
+    largest sigma that matches (below a quarter of a step, noise dithers the
+    quantiser and can lower the power, so several may).
     """
     recorded = np.asarray(recorded, dtype=float)
     clean = np.asarray(clean, dtype=float)
@@ -136,8 +138,11 @@ def white_noise_sigma(recorded, clean, step_rad: float | None, *, seed: int = 0,
         return hf_power(measure(clean, step_rad, sigma, noise=z))
 
     # The power is not monotone in sigma below about a quarter of a step (a little noise dithers the
-    # quantiser and lowers it), so take the largest sigma that matches: scan down from above the
-    # match, then bisect the first bracket found.
+    # quantiser and lowers it). Where the quantisation of the clean motion alone has the recording's
+    # power (to ZERO_TOL), there is no evidence of white noise: 0. Else take the largest sigma that
+    # matches: scan down from above the match, then bisect the first bracket found.
+    if power(0.0) >= (1.0 - ZERO_TOL) * target:
+        return 0.0
     hi = math.sqrt(target / 70.0) + (step_rad or 0.0)
     while power(hi) < target:
         hi *= 2.0
