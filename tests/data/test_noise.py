@@ -66,3 +66,27 @@ def test_quantisation_alone_is_not_read_as_much_white_noise(rate_hz, cpr):
         rec = measure(x, q, 0.0)
         s = white_noise_sigma(rec, x, q, seed=2)
         assert hf_power(measure(x, q, s, np.random.default_rng(9))) == pytest.approx(hf_power(rec), rel=0.1)
+
+
+def test_rig_import_states_or_finds_the_encoder_step(tmp_path):
+    from typer.testing import CliRunner
+
+    from pipeline.data.recording import read_recording
+    from rig.cli import app
+
+    q = 2 * math.pi / 2000
+    t = np.arange(0.0, 3.0, 1e-3)
+    theta, phi = measure(-9.0 * t - math.pi / 2, q, 0.0), measure(motion(1000.0, 3.0), q, 0.0)
+    csv = tmp_path / "other-daq.csv"
+    csv.write_text("time_s,theta_rad,phi_rad,voltage_V\n"
+                   + "".join(f"{a:.6f},{b:.9g},{c:.9g},-8.0\n" for a, b, c in zip(t, theta, phi)))
+    found = CliRunner().invoke(app, ["import", str(csv), str(tmp_path / "a.h5")])
+    assert found.exit_code == 0, found.output
+    assert found.output.count("2 pi / 2000 (found in the data") == 2
+    assert read_recording(tmp_path / "a.h5").meta.encoder is None  # found is not stated: nothing written as fact
+    stated = CliRunner().invoke(app, ["import", str(csv), str(tmp_path / "b.h5"), "--counts-per-rev", "2000,4096"])
+    assert stated.exit_code == 0, stated.output
+    enc = read_recording(tmp_path / "b.h5").meta.encoder
+    assert (enc.theta_counts_per_rev, enc.phi_counts_per_rev) == (2000, 4096)
+    bad = CliRunner().invoke(app, ["import", str(csv), str(tmp_path / "c.h5"), "--counts-per-rev", "-5"])
+    assert bad.exit_code == 2 and "--counts-per-rev" in bad.output and not (tmp_path / "c.h5").exists()
