@@ -418,6 +418,10 @@ class _Run:
 
     def execute(self, guard: _SignalGuard, on_status, notify) -> AcquisitionResult:
         status, message, error = "complete", "", None
+        # The profile is evaluated by compiled code whose first call loads it (about a second): done
+        # here, that second does not fall at the profile's first step, where it would send the step
+        # late (and, on the simulated rig at 20 x real time, leave the host 20 s behind its frames).
+        self.plan.target_V(self.plan.lead_in_s)
         try:
             self.supply.set_voltage(0.0)
             self.rawlog.event(event="volt", t_s=None, u_V=0.0)

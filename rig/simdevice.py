@@ -3,8 +3,11 @@
 ``SimRig`` opens one pseudo-terminal per device (raw mode) and serves them from one
 engine thread: it answers the encoder device's commands and streams SAMPLE frames
 (docs/protocol.md, Sect. 1), and it plays the SCPI supply (Sect. 2). Behind them a
-*plant* advances in device time, in blocks of ``block_s``, with the motor voltage the
-supply outputs; device time runs ``speed`` times as fast as the wall clock. The
+*plant* advances in device time up to the present, at most ``block_s`` per step, with
+the motor voltage the supply outputs; device time runs ``speed`` times as fast as the
+wall clock. A command reaches the plant at the engine's next pass (every
+``ENGINE_PASS_S`` of wall time, ``speed`` times that in device time), as a real
+device's does at its next sample. The
 angles are quantised to counts by the encoder axes of rig.config (floor, as an
 incremental encoder), so a host that converts with the same axes gets the plant's
 angles back to within one count.
@@ -40,7 +43,8 @@ from rig.protocol import TICK_MOD, encode_hello, encode_reply, encode_samples, l
 
 ENCODER_IDENTITY = "PendulumRig,EncoderDAQ-sim,SIM0001,1.0"
 SUPPLY_IDENTITY = "PendulumRig,Supply-sim,SIM0002,1.0"
-MAX_BACKLOG_BYTES = 1 << 16  # the simulated device's transmit buffer
+MAX_BACKLOG_BYTES = 1 << 16  # the simulated device's transmit buffer at real time: 1 s of frames at 3.1 kHz
+ENGINE_PASS_S = 0.005  # wall time between the engine's passes (select timeout), s
 
 
 class ModelPlant:
@@ -218,8 +222,10 @@ class SimRig:
     revolution, direction, zero offset). rate_hz: initial sample rate, Hz. tick_hz:
     device clock, Hz; tick_start: its value at power-up (ticks). speed: device time
     per wall time. polarity, max_V: the supply (bipolar: -max_V..max_V, else 0..max_V).
-    baud: the nominal link of the encoder (for its rate limit). block_s: device time
-    per plant step, s.
+    baud: the nominal link of the encoder (for its rate limit). block_s: the most
+    device time per plant step, s (None: one engine pass, ``ENGINE_PASS_S * speed``:
+    the plant is then called about 200 times a wall second at any speed, each call
+    costing about half a millisecond, so 20 x real time keeps up as 1 x does).
 
     Use as a context manager (or ``start()`` and ``stop()``).
     """
@@ -237,7 +243,7 @@ class SimRig:
         polarity: str = "bipolar",
         max_V: float = 30.0,
         baud: int = 921600,
-        block_s: float = 0.01,
+        block_s: float | None = None,
         faults: Faults = Faults(),
     ):
         if not speed > 0:
@@ -245,7 +251,11 @@ class SimRig:
         self.plant = plant
         self.theta_axis, self.phi_axis = theta_axis, phi_axis
         self.tick_hz, self.tick_start = int(tick_hz), int(tick_start)
-        self.speed, self.baud, self.block_s = float(speed), int(baud), float(block_s)
+        self.speed, self.baud = float(speed), int(baud)
+        self.block_s = ENGINE_PASS_S * self.speed if block_s is None else float(block_s)
+        # faster than real time, the buffer holds as much wall time of frames as the real one: a host
+        # that keeps up with the rig must not lose frames because the simulation runs ahead
+        self.backlog_limit_bytes = int(MAX_BACKLOG_BYTES * max(1.0, self.speed))
         self.faults = faults
         self.supply = SimSupply(polarity, max_V)
         self.stats = SimStats()
@@ -263,7 +273,6 @@ class SimRig:
         self.rate_hz = float(rate_hz)
         self._t_base, self._k_base = 0.0, 0
         self._k_done = 0  # last sample index the plant has computed
-        self._queued: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []  # k, t, theta, phi
         self._streaming = False
         self._stream_k0 = 0  # sample index of seq 0
         self._first_start_s: float | None = None
@@ -329,7 +338,7 @@ class SimRig:
             while not self._stop.is_set():
                 reads = [fd for fd in (self._enc_m, self._sup_m) if fd is not None]
                 writes = [self._enc_m] if self._backlog and self._enc_m is not None else []
-                ready, _, _ = select.select(reads, writes, [], 0.005)
+                ready, _, _ = select.select(reads, writes, [], ENGINE_PASS_S)
                 now = self.device_time_s()
                 self._advance(now)
                 if self._sup_m is not None and self._sup_m in ready:
@@ -426,29 +435,25 @@ class SimRig:
         self.rate_hz = rate
 
     def _advance(self, now: float) -> None:
-        """Run the plant ahead of ``now`` by up to one block; send the samples due."""
-        while self._t_of(self._k_done) < now + self.block_s:
-            n = max(1, int(round(self.block_s * self.rate_hz)))
-            k = np.arange(self._k_done + 1, self._k_done + 1 + n)
+        """Run the plant up to ``now`` (at most ``block_s`` per step) and send the samples.
+
+        Computing ahead of the present would apply a command that arrives in the
+        meantime only from the next block on; computing to the present applies it
+        from the next engine pass, and each step's samples go out at once.
+        """
+        k_now = self._k_at(now)
+        per_step = max(1, int(round(self.block_s * self.rate_hz)))
+        while self._k_done < k_now:
+            k = np.arange(self._k_done + 1, min(self._k_done + per_step, k_now) + 1)
             t = self._t_of(k)
             u = self.supply.motor_voltage_V
             if u != self.voltage_log[-1][1]:
                 self.voltage_log.append((float(self._t_of(self._k_done)), u))
             theta, phi = self.plant.advance(t, u)
-            self._queued.append((k, t, np.asarray(theta), np.asarray(phi)))
             self._k_done = int(k[-1])
-        due = []
-        while self._queued and self._queued[0][1][0] <= now:
-            k, t, theta, phi = self._queued.pop(0)
-            m = t <= now
-            due.append((k[m], t[m], theta[m], phi[m]))
-            if not m.all():
-                self._queued.insert(0, (k[~m], t[~m], theta[~m], phi[~m]))
-                break
-        if due and self._streaming and self._enc_m is not None:
-            k, t, theta, phi = (np.concatenate(x) for x in zip(*due))
-            keep = k >= self._stream_k0
-            self._send_samples(k[keep], t[keep], theta[keep], phi[keep])
+            if self._streaming and self._enc_m is not None:
+                keep = k >= self._stream_k0
+                self._send_samples(k[keep], t[keep], np.asarray(theta)[keep], np.asarray(phi)[keep])
 
     def _send_samples(self, k, t, theta, phi) -> None:
         """The plant's samples (index k, device time t in s, angles in rad) as frames."""
@@ -469,7 +474,7 @@ class SimRig:
             sent &= ~paused
         if f.disconnect_after_s is not None:
             sent &= t_rel < f.disconnect_after_s
-        if len(self._backlog) > MAX_BACKLOG_BYTES:  # the host is not reading
+        if len(self._backlog) > self.backlog_limit_bytes:  # the host is not reading
             self.stats.frames_overflowed += int(sent.sum())
             return
         r = self._rng.random(len(k))

@@ -19,7 +19,7 @@ import json
 import math
 import time
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -29,10 +29,11 @@ from model.errors import RigError
 from model.integrate import simulate_batch
 from model.params import Params
 from model.voltage import VoltageProfile
+from pipeline.data.noise import recording_steps
 from pipeline.data.recording import Recording, read_recording
 from pipeline.data.signals import AngleSeries, angle_series
 
-__all__ = ["Run", "prepare_run", "load_runs", "profile_from_samples", "parse_profile", "switch_off_time",
+__all__ = ["Run", "Gap", "first_harmful_gap", "prepare_run", "load_runs", "profile_from_samples", "parse_profile", "switch_off_time",
            "simulate_on_grids", "on_grid", "SimulationCounts", "PARALLEL_MIN_S"]
 
 
@@ -157,6 +158,56 @@ def parse_profile(text: str, source=None) -> VoltageProfile:
 
 
 _PROFILE_CHECK_POINTS = 2000  # samples at which a stored profile is checked against voltage_V
+_GAP_SLOPE_SAMPLES = 8        # samples each side of a gap over which the slope is taken
+_MIN_ANALYSED_S = 1.0         # s: a run cut shorter than this by a gap is refused
+
+
+@dataclass(frozen=True)
+class Gap:
+    """Lost samples: from ``t_start_s`` to ``t_end_s`` (the samples either side), and the angle error
+    (rad) that bridging it by linear interpolation makes, against the limit it was judged by."""
+
+    t_start_s: float
+    t_end_s: float
+    error_rad: float
+    limit_rad: float
+
+
+def first_harmful_gap(rec: Recording) -> Gap | None:
+    """The first gap in the samples that linear interpolation cannot bridge to within the encoder's step.
+
+    Over a gap of g seconds an angle with acceleration a is bridged with an
+    error of up to a g^2 / 8; the change of slope across the gap is about a g,
+    so the error is estimated as g |slope after - slope before| / 8, each slope
+    over ``_GAP_SLOPE_SAMPLES`` samples. A gap is harmful when that exceeds one
+    encoder step (or 1e-4 rad for an angle not on a lattice): then the angle
+    grid, the filtered speed and the measured accelerations would carry an
+    error the measurement does not have. A few lost frames at the sampling
+    rate are bridged far below a step; a stall of the stream is not.
+    """
+    t = rec.time_s
+    n = len(t)
+    if n < 4 * _GAP_SLOPE_SAMPLES:
+        return None
+    dt = np.diff(t)
+    typical = float(np.median(dt))
+    where = np.flatnonzero(dt > 1.5 * typical)
+    if where.size == 0:
+        return None
+    limits = [s if s else 1e-4 for s in recording_steps(rec)]
+    m = _GAP_SLOPE_SAMPLES
+    for i in where:  # the gap is between samples i and i + 1
+        a, b = max(0, i - m), min(n - 1, i + 1 + m)
+        if i - a < 2 or b - (i + 1) < 2:
+            continue  # at an end: nothing to bridge on that side, the end is cut by the grid
+        g = float(dt[i])
+        for x, limit in zip((rec.theta_rad, rec.phi_rad), limits):
+            before = (x[i] - x[a]) / (t[i] - t[a])
+            after = (x[b] - x[i + 1]) / (t[b] - t[i + 1])
+            err = g * abs(after - before) / 8.0
+            if err > limit:
+                return Gap(float(t[i]), float(t[i + 1]), err, limit)
+    return None
 
 
 def prepare_run(rec: Recording, config, source: str = "") -> Run:
@@ -202,6 +253,22 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
         irule = "first sample, at rest"
     if meta.status != "complete":
         notes.append(f"recording status is {meta.status!r}: the fit uses the {len(rec)} samples it has")
+    gap = first_harmful_gap(rec)
+    if gap is not None:
+        lost = gap.t_end_s - gap.t_start_s
+        if gap.t_start_s - float(rec.time_s[0]) < _MIN_ANALYSED_S:
+            raise RigError(f"samples are missing from t = {gap.t_start_s:.4f} s to {gap.t_end_s:.4f} s "
+                           f"({lost:.3g} s, bridged with an error of about {gap.error_rad:.2g} rad, more than "
+                           f"an encoder step of {gap.limit_rad:.2g} rad), less than {_MIN_ANALYSED_S:g} s into "
+                           "the run: too little before it to analyse; record it again (lost frames: rig info)",
+                           path=source or None, field="time_s")
+        keep = int(np.searchsorted(rec.time_s, gap.t_start_s, side="right"))
+        rec = replace(rec, time_s=rec.time_s[:keep], theta_rad=rec.theta_rad[:keep], phi_rad=rec.phi_rad[:keep],
+                      voltage_V=rec.voltage_V[:keep],
+                      theta_counts=None if rec.theta_counts is None else rec.theta_counts[:keep],
+                      phi_counts=None if rec.phi_counts is None else rec.phi_counts[:keep])
+        notes.append(f"samples are missing from t = {gap.t_start_s:.4f} s to {gap.t_end_s:.4f} s ({lost:.3g} s, "
+                     f"too long to bridge within an encoder step): the run is analysed up to the gap")
     # theta_0 of Eq. 8 is the initial crank angle: the known one (meta.initial) rather than the first
     # encoder reading, which is off by up to a count of quantisation and noise
     series = angle_series(rec.time_s, rec.theta_rad, rec.phi_rad, T_f_s=config.T_f_s, step_rad=config.step_rad,

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from model.errors import RigError
 from pipeline.data.noise import noise_sigma, recording_steps
 from pipeline.data.recording import Recording
 from pipeline.data.signals import DEFAULT_T_F_S, AngleSeries, filter_speed
@@ -153,6 +154,11 @@ def run_residuals(name: str, exp: AngleSeries, sim: AngleSeries, noise: NoiseLev
     """The residual signatures of one run; the first skip_rad of crank travel (the start) is left out."""
     start = int(round(skip_rad / exp.step_rad))
     sl = slice(start, min(len(exp), len(sim)))
+    if sl.stop - start < 2 * int(round(TWO_PI / exp.step_rad)):
+        raise RigError(f"the crank turns {exp.length_rad / TWO_PI:.1f} revolutions in the part of the run that is "
+                       f"compared (the simulation reaches {len(sim) * exp.step_rad / TWO_PI:.1f}): too little to "
+                       f"show residuals after the first {skip_rad / TWO_PI:.0f}; give a longer run",
+                       path=name, field="theta")
     theta = exp.theta_rad[sl]
     phi = exp.phi_rad[sl]
     r_phi = exp.phi_rad[sl] - sim.phi_rad[sl]

@@ -151,7 +151,7 @@ def _monotone(theta, direction: int) -> np.ndarray:
 
 
 def _side(t_s, theta, phi, run: Run, config: FitConfig, exp_series: AngleSeries | None, transient_s: float,
-          k_step_s: float | None, resolution_rad: float, seed: int) -> Side:
+          k_step_s: float | None, resolution_rad: float, seed: int, nperseg: int | None = None) -> Side:
     t0, dt, theta_u, phi_u = uniform_grid(t_s, theta, phi, rate_hz=run.rate_hz)
     t = t0 + dt * np.arange(theta_u.size)
     ref = exp_series
@@ -181,7 +181,7 @@ def _side(t_s, theta, phi, run: Run, config: FitConfig, exp_series: AngleSeries 
         steady = classify_steady_state(sections, K=K if np.isfinite(K) else None,
                                        resolution_rad=resolution_rad, seed=seed)
     return Side(t_s=t, theta_rad=theta_u, phi_rad=phi_u, phi_dot_rad_s=phi_dot, series=series, sections=sections,
-                K=float(K), K_warnings=warn, spectrum=power_spectrum(x, run.rate_hz),
+                K=float(K), K_warnings=warn, spectrum=power_spectrum(x, run.rate_hz, nperseg=nperseg),
                 mean_crank_speed_rad_s=speed, steady=steady)
 
 
@@ -202,8 +202,13 @@ def compare(run: Run, params: Params, config: FitConfig, *, transient_s: float =
     if not res.success:
         raise RigError(f"the simulation {res.message} at t = {res.t_final:.3f} s", field="params")
     k_step = K_STEP_PERIODS * 2 * math.pi / max(abs(_speed_after(rec.time_s, rec.theta_rad, transient_s)), 1e-9)
-    r = _side(rec.time_s, rec.theta_rad, rec.phi_rad, run, config, None, transient_s, k_step, resolution, seed)
-    s = _side(res.t, res.theta, res.phi, run, config, r.series, transient_s, k_step, 0.0, seed)
+    # the recording as analysed (up to the final switch-off, as the simulation), and both spectra at one
+    # resolution, so that they can be divided bin by bin
+    n = int(np.searchsorted(rec.time_s, run.end_s, side="right"))
+    r = _side(rec.time_s[:n], rec.theta_rad[:n], rec.phi_rad[:n], run, config, None, transient_s, k_step,
+              resolution, seed)
+    s = _side(res.t, res.theta, res.phi, run, config, r.series, transient_s, k_step, 0.0, seed,
+              nperseg=r.spectrum.nperseg)
     e, m = r.series, s.series
     dphi = m.phi_rad - e.phi_rad
     dom = m.omega_f_rad_s - e.omega_f_rad_s

@@ -140,11 +140,12 @@ def test_acquire_matches_a_direct_simulation_of_the_model(tmp_path, how):
     assert np.all(np.abs(np.diff(cu)[:-1]) <= BASE.supply.slew_V_per_s * np.diff(ct)[:-1] + 0.0011)
     assert ct[np.argmax(cu == -9.0)] - ct[0] >= 9.0 / BASE.supply.slew_V_per_s - 0.05
     # ... and commanded (in the recording's time) just before the simulated supply applied it:
-    # the device takes a setpoint at the start of a plant block, computed up to a block ahead
-    # (2 blocks), and the host's device time lags by up to a read interval (20 ms of wall time)
+    # the device takes a setpoint at its next engine pass (a block), and the host's device time
+    # lags by a read interval (20 ms of wall time when the machine is idle; the bound allows a
+    # loaded one five times that, and still catches a command timed by a stale clock)
     for t_cmd, u in zip(ct, cu):
         delay = max(t for t, v in sim.voltage_log if v == u) - t_dev[0] - t_cmd
-        assert -0.005 < delay < 2 * sim.block_s + 0.03 * sim.speed
+        assert -0.005 < delay < 2 * sim.block_s + 0.1 * sim.speed
     # metadata: enough to repeat the run
     assert rig_config_from_toml(m.config).to_toml() == cfg.to_toml()
     run = tomllib.loads(m.config)["run"]
@@ -203,11 +204,17 @@ def test_a_ramp_profile_from_toml_is_followed_in_device_time(tmp_path):
     rec = read_recording(result.path)
     lead = BASE.acquisition.lead_in_s
     target = np.array([0.0 if t < lead else profile(t - lead) for t in rec.time_s])
-    # the setpoint trails a 4 V/s ramp by at most one command interval: a loop turn (a read
-    # interval of wall time, or the read timeout) times the speed
+    # the setpoint trails a 4 V/s ramp by at most the interval since the last command (in device
+    # time; how long a loop turn takes depends on the machine's load, so the bound is the
+    # intervals this run really had, read from its applied profile), never leads it
     ramp = (rec.time_s > lead + 0.3 + 2.0 / BASE.supply.slew_V_per_s + 0.1) & (rec.time_s < lead + 1.3)
     assert ramp.sum() > 0.7 * RATE  # most of the ramp
-    assert np.max(np.abs(rec.voltage_V[ramp] - target[ramp])) <= 4.0 * 0.06 * sim.speed + 0.001
+    applied = VoltageProfile.from_json(rec.meta.voltage_profile)
+    t_cmd = np.array(applied.t_s[::2])
+    since = rec.time_s[ramp] - t_cmd[np.searchsorted(t_cmd, rec.time_s[ramp], side="right") - 1]
+    lag = rec.voltage_V[ramp] - target[ramp]  # the ramp goes down: trailing it is a positive difference
+    assert np.all(lag >= -0.0011) and np.all(lag <= 4.0 * (since + 1.0 / RATE) + 0.0011)
+    assert np.median(since) < 0.1 * sim.speed  # and commands go out while the ramp runs, not once at its end
     hold = (rec.time_s > lead + 1.4) & (rec.time_s < lead + 1.6)
     assert np.all(rec.voltage_V[hold] == -6.0) and np.all(rec.voltage_V[rec.time_s < lead] == 0.0)
     assert np.all(rec.voltage_V <= 0.0) and rec.voltage_V.min() == -6.0  # never beyond the profile

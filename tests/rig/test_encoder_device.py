@@ -203,7 +203,7 @@ def test_a_host_that_does_not_read_loses_frames_the_device_counts():
     with _sim(speed=3.0) as sim:
         port = serial.Serial(sim.encoder_path, timeout=0.05, exclusive=True)
         port.write(b"START\n")
-        time.sleep(1.0)  # not reading: the pty fills, then the device's 64 kB buffer
+        time.sleep(2.0)  # not reading: the pty fills, then the device's buffer (3 x 64 kB at 3 x real time)
         raw = b""
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:  # reading again: the stream goes on after a gap
