@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -43,7 +43,7 @@ from model.equations import accelerations, effect_forces, gravity, inertia_terms
 from model.layout import C_O, K_M, pack
 from model.params import Params
 
-__all__ = ["Motion", "Signature", "residual", "generalised_forces", "motion_from_result", "baseline", "signature",
+__all__ = ["Motion", "Signature", "residual", "model_residual", "generalised_forces", "motion_from_result", "baseline", "signature",
            "all_signatures", "STRIBECK_V_ST_GRID", "AIR_DRAG_R_A_GRID", "THETA_STEP_RAD"]
 
 
@@ -153,6 +153,24 @@ def residual(params: Params, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
     _residual_kernel(motion.theta, motion.phi, motion.theta_dot, motion.phi_dot, motion.theta_ddot,
                      motion.phi_ddot, motion.u, p, r1, r2)
     return r1, r2
+
+
+def model_residual(params: Params, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    """The inverse-dynamics residual (N m) of ``params``'s model with its effects: what it leaves unexplained.
+
+    The encoder offsets of ``params`` are taken off the measured angles and
+    the generalised forces of its force effects off the paper's residual (an
+    effect that adds a state, the motor's inductance, is not represented:
+    its residual is the paper's).
+    """
+    if not params.effects:
+        return residual(params, motion)
+    dth, dph = encoder_offsets(params)
+    if dth or dph:
+        motion = replace(motion, theta=motion.theta - dth, phi=motion.phi - dph)
+    r1, r2 = residual(params, motion)
+    q1, q2 = generalised_forces(params, motion)
+    return r1 - q1, r2 - q2
 
 
 @njit(cache=True, nogil=True, error_model='numpy')

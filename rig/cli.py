@@ -420,6 +420,9 @@ def diagnose_cmd(
     candidates: str = typer.Option(None, "--candidates", help="Comma-separated effects to consider (default: the whole "
                                    "catalogue, model/effects.py)."),
     refit: int = typer.Option(3, "--refit", help="Leading candidates (by residual signature) refitted and validated."),
+    max_causes: int = typer.Option(3, "--max-causes", min=1,
+                                   help="Causes named one after another at most (each round starts from the "
+                                        "model with the causes before it)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
@@ -433,7 +436,7 @@ def diagnose_cmd(
     start = load_params_option(params)
     recordings = load_runs(runs, config)
     names = tuple(c.strip() for c in candidates.split(",")) if candidates else None
-    settings = DiagnoseSettings(candidates=names, refit=refit)
+    settings = DiagnoseSettings(candidates=names, refit=refit, max_causes=max_causes)
     t0 = time.perf_counter()
     result = diagnose(recordings, start, config, settings,
                       progress=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
@@ -447,8 +450,8 @@ def diagnose_cmd(
 @app.command("demo")
 @user_errors
 def demo_cmd(
-    effect: str = typer.Option(None, "--effect", help="Effect to hide in the simulated rig (model/effects.py), or "
-                               "'none'; default: one at random."),
+    effect: str = typer.Option(None, "--effect", help="Effect to hide in the simulated rig (model/effects.py), several "
+                               "separated by commas (guide-tilt,air-drag), or 'none'; default: one at random."),
     seed: int = typer.Option(None, "--seed", help="Seed of the random choice of effect."),
     out: Path = typer.Option(Path("demo"), "--out", help="Directory for the recordings, the fits and index.html."),
     duration: float = typer.Option(20.0, "--duration", help="Length of each run in s (the paper: 60)."),
@@ -462,8 +465,9 @@ def demo_cmd(
     t0 = time.perf_counter()
     result = run_demo(out, effect=effect, seed=seed, duration_s=duration, speed=speed, rounds=rounds, force=force,
                       say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
-    verdict = "right" if result.diagnosis["cause"] == (None if result.effect == "none" else result.effect) else "wrong"
-    typer.echo(f"hidden: {result.effect} {result.truth}; found: {result.diagnosis['cause']} ({verdict}); "
+    found = ", ".join(c["name"] for c in result.diagnosis["causes"]) or "none"
+    typer.echo(f"hidden: {', '.join(result.effects) or 'none'} {result.truth}; found: {found} "
+               f"({'right' if result.right else 'wrong'}); "
                f"open {result.page} ({_duration(time.perf_counter() - t0)})")
 
 

@@ -1,7 +1,7 @@
 """The whole story on the simulated rig: ``rig demo``.
 
-A simulated rig with one effect of the catalogue hidden in it (chosen at
-random, or named), three acquisitions through its serial devices as in the
+A simulated rig with an effect of the catalogue hidden in it (chosen at
+random, or named; several at once, or none), three acquisitions through its serial devices as in the
 paper (u0 = -10.8, -8.0 and -6.5 V from rest), the identification of the
 paper's model from them, the diagnosis, and one HTML page that shows each
 step and, at the end, what was hidden.
@@ -49,13 +49,18 @@ assert set(DEMO_EFFECTS) == {e.name for e in CATALOGUE}
 class DemoResult:
     """What the demo did: the hidden truth, the files it wrote, how long each step took (s)."""
 
-    effect: str | None
-    truth: dict
+    effects: list[str]      # hidden, in the order given (empty: none)
+    truth: dict             # effect -> its parameters, SI
     recordings: list[Path]
     identified: Path
     diagnosis: dict
     page: Path
     seconds: dict = field(default_factory=dict)
+
+    @property
+    def right(self) -> bool:
+        """The causes named are the effects hidden, no more and no fewer."""
+        return sorted(c["name"] for c in self.diagnosis["causes"]) == sorted(self.effects)
 
 
 def shipped_rig_config() -> Path:
@@ -68,7 +73,11 @@ def shipped_rig_config() -> Path:
 def run_demo(out, *, effect: str | None = None, seed: int | None = None, duration_s: float = 20.0,
              speed: float = 10.0, rounds: int = 2, force: bool = False,
              say: Callable[[str], None] = print) -> DemoResult:
-    """Run the demo into directory ``out`` (see the module docstring); ``effect="none"`` hides nothing."""
+    """Run the demo into directory ``out`` (see the module docstring).
+
+    ``effect``: the effect to hide, several separated by commas (``"guide-tilt,air-drag"``), ``"none"``
+    for nothing, None for one at random.
+    """
     from pipeline.data.runs import load_runs
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
     from pipeline.diagnosis.report import summary_lines, write_report
@@ -85,10 +94,15 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     rng = random.Random(seed)
     if effect is None:
         effect = rng.choice(sorted(DEMO_EFFECTS))
-    if effect != "none":
-        effect_by_name(effect)
-    truth = {} if effect == "none" else dict(DEMO_EFFECTS[effect])
-    hidden = paper_params() if effect == "none" else paper_params().with_effect(effect, **truth)
+    hidden_names = [] if effect == "none" else [e.strip() for e in effect.split(",") if e.strip()]
+    for name in hidden_names:
+        effect_by_name(name)
+    if len(set(hidden_names)) != len(hidden_names):
+        raise RigError(f"an effect is named twice in {effect!r}", field="--effect")
+    truth = {name: dict(DEMO_EFFECTS[name]) for name in hidden_names}
+    hidden = paper_params()
+    for name, values in truth.items():
+        hidden = hidden.with_effect(name, **values)
     clock = {}
 
     say(f"1/4 a simulated rig with an effect hidden in it; three runs through its serial devices "
@@ -132,10 +146,10 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     clock["diagnosis"] = time.perf_counter() - t
 
     say("4/4 the report")
-    write_text(out / "truth.json", json.dumps(dict(effect=effect, values=truth), indent=2) + "\n", force=True)
-    write_text(page, _page(effect, truth, recordings, fit, report, clock, duration_s, speed, rounds), force)
+    write_text(out / "truth.json", json.dumps(dict(effects=truth), indent=2) + "\n", force=True)
+    write_text(page, _page(truth, recordings, fit, report, clock, duration_s, speed, rounds), force)
     say(f"    {page}")
-    return DemoResult(effect, truth, recordings, identified, report, page, clock)
+    return DemoResult(hidden_names, truth, recordings, identified, report, page, clock)
 
 
 def _table(rows, head=None) -> str:
@@ -152,13 +166,9 @@ def _img(src: str, caption: str) -> str:
            f"</figcaption></figure>"
 
 
-def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, rounds) -> str:
-    cause = report["cause"]
-    if effect == "none":
-        verdict_ok = cause is None
-    else:
-        verdict_ok = cause == effect
-    found = next((c for c in report["candidates"] if c["name"] == cause), None)
+def _page(truth, recordings, fit, report, clock, duration_s, speed, rounds) -> str:
+    named = [c["name"] for c in report["causes"]]
+    verdict_ok = sorted(named) == sorted(truth)
     par_rows = [(n, f"{v0:.4g}", f"{v:.4g}", f"{100 * se:.2g} %", "not determined" if n in fit.undetermined else "")
                 for n, v0, v, se in zip(fit.names, fit.initial, fit.values, fit.sensitivity.rse)]
     cand_rows = [(c["name"], f"{100 * c['signature_share']:.1f} %", f"{100 * (c['screen_gain'] or 0):.1f} %",
@@ -166,18 +176,20 @@ def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, roun
                   f"{c['z']:.1f}" if c["z"] is not None else "-", f"{100 * c['gain']:.1f} %" if c["gain"] is not None else "-",
                   f"{c['magnitude_key']} = {c['magnitude']:.4g} +- {c['magnitude_se'] or float('nan'):.2g}")
                  for c in report["candidates"]]
-    head = effect_by_name(effect).headline if effect != "none" else None
-    truth_text = ("nothing: the rig was the paper's model" if effect == "none" else
-                  f"{effect} with " + ", ".join(f"{k} = {v:g} {effect_by_name(effect).param(k).unit}"
-                                               for k, v in truth.items()))
-    if cause:
-        found_text = f"{cause}, {found['magnitude_key']} = {found['magnitude']:.4g}"
-        if effect != "none" and cause == effect:
-            found_text += f" ({100 * (found['magnitude'] / truth[head] - 1):+.1f} % from the truth)"
-    elif report["ambiguous"]:
-        found_text = "a tie between " + " and ".join(report["ambiguous"])
-    else:
-        found_text = "no unmodelled effect"
+
+    def described(name, values):
+        return f"{name} with " + ", ".join(f"{k} = {v:g} {effect_by_name(name).param(k).unit}" for k, v in values.items())
+
+    truth_text = "; ".join(described(n, v) for n, v in truth.items()) or "nothing: the rig was the paper's model"
+    found = []
+    for c in report["causes"]:
+        text = f"{c['name']}, {c['magnitude_key']} = {c['magnitude']:.4g}"
+        if c["name"] in truth:
+            text += f" ({100 * (c['magnitude'] / truth[c['name']][c['magnitude_key']] - 1):+.1f} % from the truth)"
+        found.append(text)
+    if report["ambiguous"]:
+        found.append("then a tie between " + " and ".join(report["ambiguous"]))
+    found_text = "; ".join(found) or "no unmodelled effect"
     css = ("body{font-family:sans-serif;max-width:1150px;margin:2em auto;line-height:1.4}"
            "img{max-width:100%}table{border-collapse:collapse;margin:1em 0}"
            "td,th{border:1px solid #bbb;padding:2px 8px;text-align:right}th{background:#eee}"
@@ -186,7 +198,7 @@ def _page(effect, truth, recordings, fit, report, clock, duration_s, speed, roun
         "<!doctype html><html><head><meta charset='utf-8'><title>pendulum-rig demo</title>",
         f"<style>{css}</style></head><body>",
         "<h1>pendulum-rig: the model diagnosed on a simulated rig</h1>",
-        f"<p>A simulated rig built on the paper's model, with one physical effect of the catalogue hidden in it, "
+        f"<p>A simulated rig built on the paper's model, with physical effects of the catalogue hidden in it (or none), "
         f"was run three times through its serial devices like the real one ({', '.join(f'{u:g} V' for u in U0_V)}, "
         f"from rest). The recordings say nothing of the model. This page shows what the software made of them. "
         f"The demo is shorter than the paper: {duration_s:g} s runs (the paper: 60 s), the rig at {speed:g} x "

@@ -59,12 +59,12 @@ from pipeline.diagnosis.motion import SignatureScore, measured_motion, signature
 from pipeline.diagnosis.noise import Leftover, Remeasured, leftover, noise_objective, remeasure
 from pipeline.diagnosis.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
 from pipeline.diagnosis.screen import Screen, screen
-from pipeline.diagnosis.validation import (HeldOut, LeaveOneOut, cut_where_parted, held_out_objective,
+from pipeline.diagnosis.validation import (HeldOut, LeaveOneOut, cut_where_parted,
                                            leave_one_out, paired_z, run_gains)
 from pipeline.fit.config import FitConfig
 from pipeline.fit.space import EFFECT_PREFIX
 
-__all__ = ["DiagnoseSettings", "Diagnosis", "Candidate", "diagnose"]
+__all__ = ["DiagnoseSettings", "Diagnosis", "Candidate", "Cause", "Round", "diagnose"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -84,13 +84,12 @@ class DiagnoseSettings:
     scan_s: float = 5.0            # length of each run in the scan of an effect's magnitude, s
     scan_iterations: int = 5       # residual evaluations of the fit from each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
+    max_causes: int = 3            # rounds of the search: causes named one after another at most
     tie_z: float = 2.0             # two candidates whose held-out difference is below this z are a tie
     derivative_window_s: float = 0.04   # Savitzky-Golay window for the measured accelerations, s
     decimate: int = 4              # every n-th sample in the signature regression
     parting_rad: float = 0.5       # a run whose phi residual exceeds this has parted from the model
     workers: int | None = None
-
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,6 +117,31 @@ class Candidate:
         return dict(self.fit.params.effects.get(self.effect, {}))
 
 
+@dataclass(frozen=True)
+class Cause:
+    """A cause the diagnosis named, in the order found: its size at the fit of the model with every cause
+    named up to it, and what it gained over the model before it on held-out runs."""
+
+    name: str
+    magnitude: float          # the effect's headline value, SI (docs/effects.md)
+    magnitude_se: float       # its standard error, SI
+    params: dict              # the effect's parameters, SI
+    gain_percent: float       # held-out F_O: 100 (before - after) / before, %
+    z: float                  # the significance of that gain (revolution by revolution)
+
+
+@dataclass(frozen=True, eq=False)
+class Round:
+    """One round of the search: the candidates tried on the model with the causes named before it."""
+
+    base_effects: tuple[str, ...]     # the causes already in the model
+    base_objective: float             # its held-out F_O
+    candidates: tuple[Candidate, ...]  # best held-out gain first
+    cause: str | None
+    ambiguous: tuple[str, ...]
+    z_critical: float
+
+
 @dataclass(frozen=True, eq=False)
 class Diagnosis:
     """The outcome of :func:`diagnose` (see its docstring, and ``to_json``)."""
@@ -135,10 +159,10 @@ class Diagnosis:
     noise_objective: float                   # F_O of the measurement noise alone (the floor of any fit)
     noise_objective_sd: float                # its standard deviation
     cause: str | None
-    ambiguous: tuple[str, ...]               # candidates that tie with the best (then cause is None)
+    ambiguous: tuple[str, ...]               # candidates that tie in the round that ended the search
     z_critical: float
-    extended: Params                         # the baseline fit with the cause switched on (= baseline if None)
-    extended_objective: float
+    extended: Params                         # the baseline fit with every cause switched on (= baseline if none)
+    extended_objective: float                # its held-out F_O
     leftovers: tuple[Leftover, ...]          # of the extended model fitted to all runs
     baseline_leftovers: tuple[Leftover, ...]  # of the paper's model fitted to all runs
     unexplained: bool
@@ -147,6 +171,8 @@ class Diagnosis:
     extended_series: tuple[AngleSeries | None, ...]
     chaos: tuple[dict, ...]                  # per run: the 0-1 test K of recording, paper's model, extended model
     notes: tuple[str, ...]
+    causes: tuple[Cause, ...] = ()           # every cause named, in the order found (cause is the first)
+    rounds: tuple[Round, ...] = ()           # the rounds of the search (the first is the fields above)
     seconds: dict = field(default_factory=dict)
 
     @property
@@ -230,18 +256,19 @@ def measure_noise(runs: Sequence[Run], config: FitConfig, params: Params) -> Noi
 
 
 def rank(runs: Sequence[Run], start: Params, config: FitConfig, baseline: Params, candidates: Sequence[str],
-         settings: DiagnoseSettings) -> Ranking:
+         settings: DiagnoseSettings, keep: Sequence[str] = ()) -> Ranking:
     """Every candidate's signature in the measured motion, on the refitted ``baseline`` and on references.
 
     The refit may have absorbed part of an effect (an imbalance in line with
     the crank pin is a shift of b1), and so may the given parameters if they
     were identified without it: the signature on the given parameters and on
     the paper's values (the physical prior, in the fitted parameters only)
-    shows more of it, and each is a further start.
+    shows more of it, and each is a further start. ``keep``: the effects
+    already named (their parameters stay in every reference).
     """
     motions = [measured_motion(r, settings.derivative_window_s, settings.decimate) for r in runs]
     scores = signature_scores(baseline, motions, candidates)
-    base_start = start.without_effects()
+    base_start = _only_effects(start, keep)
     references = [base_start]
     paper = base_start.replace(**{n: v for n, v in paper_params().values().items() if n in config.names})
     if paper != base_start:
@@ -305,7 +332,8 @@ def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScor
     z, gain = paired_z(base_loo.held_out, loo.held_out)
     # the baseline gets the same chance: refitted from the candidate's own baseline part, since
     # F_O has shallow local minima that a fit with one more parameter can step out of
-    fair = fit_model(runs, config, full.params.without_effects(), settings.fold_iterations, workers=workers)
+    fair = fit_model(runs, config, _only_effects(full.params, [e for e in full.params.effects if e != effect]),
+                     settings.fold_iterations, workers=workers)
     fit_gain = min(baseline.f, fair.f) - full.f
     head = effect_by_name(effect).headline
     k_head = full.names.index(f"{EFFECT_PREFIX}{effect}.{head}")
@@ -325,17 +353,20 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     on most left-out runs. Not "lower total held-out F_O": with runs in
     different regimes one left-out run can be a regime the others do not
     cover, and its extrapolation error, not the effect, then decides the
-    total (docs/diagnose.md). ``cands``: best held-out gain first;
-    ``names``: of the runs, for the notes.
+    total (docs/diagnose.md); so the best is the significant candidate of
+    largest z. ``cands``: best held-out gain first; ``names``: of the runs,
+    for the notes.
     """
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
     notes = []
     significant = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and float(np.median(c.run_gains)) > 0]
     cause, ambiguous = None, ()
     if significant:
-        best = significant[0]
-        ties = [other.effect for other in significant[1:]
-                if paired_z(other.held_out, best.held_out)[0] < settings.tie_z]
+        # the most consistent gain, not the largest total: with a second effect in the data, or runs in
+        # different regimes, one left-out run's extrapolation error can decide a total (docs/diagnose.md)
+        best = max(significant, key=lambda c: c.z)
+        ties = [other.effect for other in significant
+                if other is not best and paired_z(other.held_out, best.held_out)[0] < settings.tie_z]
         if ties:
             ambiguous = (best.effect, *ties)
             notes.append(f"{' and '.join(ambiguous)} explain the held-out runs equally well (their difference "
@@ -362,9 +393,50 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
 # the diagnosis
 
 
+def search_round(runs: Sequence[Run], start: Params, config: FitConfig, model: Fit, model_loo: LeaveOneOut,
+                 found: tuple[str, ...], candidates: Sequence[str], noise_sd: float, settings: DiagnoseSettings,
+                 names: Sequence[str], say: Callable[[str], None], clock: dict, tag: str = ""
+                 ) -> tuple[Round, Ranking, dict[str, Screen], tuple[str, ...]]:
+    """One round of the search: every candidate on top of ``model`` (the paper's model with the causes
+    ``found`` so far, fitted; ``config`` fits their parameters too), the same screen, fits and held-out rule.
+
+    Returns the round, its signature ranking and screens, and the notes of its verdict.
+    """
+    say(f"{tag}ranking the candidates by their residual signature")
+    with _timed(clock, f"{tag}signatures"):
+        ranking = rank(runs, start, config, model.params, candidates, settings, keep=found)
+    say(f"{tag}screening the {len(candidates)} candidates: a scan of each one's magnitude on the first "
+        f"{settings.scan_s:g} s")
+    with _timed(clock, f"{tag}screening"):
+        screens = screen_all(runs, config, model.params, ranking, settings)
+    leading = leading_candidates(ranking, screens, settings)
+    cands = []
+    for k, sc in enumerate(leading):
+        say(f"{tag}candidate {k + 1}/{len(leading)}: {sc.effect}")
+        with _timed(clock, f"{tag}candidate {sc.effect}"):
+            cands.append(evaluate_candidate(runs, config, sc, model, ranking, screens[sc.effect], model_loo,
+                                            noise_sd, settings))
+    cands.sort(key=lambda c: -c.gain)
+    decision = decide(cands, settings, names)
+    rnd = Round(found, model_loo.objective, tuple(cands), decision.cause, decision.ambiguous, decision.z_critical)
+    return rnd, ranking, screens, tuple(f"{tag}{n}" for n in decision.notes)
+
+
 def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: DiagnoseSettings = DiagnoseSettings(),
              progress: Callable[[str], None] | None = None) -> Diagnosis:
-    """Diagnose the model on the runs (see the module docstring); ``start`` is where the refit begins."""
+    """Diagnose the model on the runs (see the module docstring); ``start`` is where the refit begins.
+
+    Causes are named one after another: after each, the next round starts
+    from the model extended by it and tries the remaining candidates with the
+    same screen, fits and held-out rule, until a round names none (or
+    ``settings.max_causes`` are named). Each round tests at the family-wise
+    level ``settings.family_alpha`` over its candidates, and the search stops
+    at the first round without a significant one; so on data with no missing
+    effect the chance that anything is named is that of the first round, at
+    most ``family_alpha``, and once every real cause is in the model, the
+    chance of a further, spurious one is again at most ``family_alpha``
+    (docs/diagnose.md).
+    """
     say = progress or (lambda text: None)
     clock: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -375,51 +447,63 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     with _timed(clock, "baseline fit", t0):
         base = refit_baseline(runs, start, config, settings)
     runs = list(base.runs)
+    names = [r.source or f"run {i + 1}" for i, r in enumerate(runs)]
     with _timed(clock, "residuals"):
         floor = measure_noise(runs, config, base.fit.params)
-    say("ranking the candidates by their residual signature")
-    with _timed(clock, "signatures"):
-        ranking = rank(runs, start, config, base.fit.params, candidates, settings)
     say("leave-one-out fits of the paper's model")
     with _timed(clock, "baseline folds"):
         base_loo = leave_one_out(runs, config, base.fit.params, settings.fold_iterations, workers=workers)
-    say(f"screening the {len(candidates)} candidates: a scan of each one's magnitude on the first "
-        f"{settings.scan_s:g} s")
-    with _timed(clock, "screening"):
-        screens = screen_all(runs, config, base.fit.params, ranking, settings)
-    leading = leading_candidates(ranking, screens, settings)
-    cands = []
-    for k, sc in enumerate(leading):
-        say(f"candidate {k + 1}/{len(leading)}: {sc.effect}")
-        with _timed(clock, f"candidate {sc.effect}"):
-            cands.append(evaluate_candidate(runs, config, sc, base.fit, ranking, screens[sc.effect], base_loo,
-                                            floor.objective_sd, settings))
-    cands.sort(key=lambda c: -c.gain)
-    names = [r.source or f"run {i + 1}" for i, r in enumerate(runs)]
-    decision = decide(cands, settings, names)
 
-    chosen = next((c for c in cands if c.effect == decision.cause), None)
-    extended = chosen.fit.params if chosen else base.fit.params
+    rounds, causes, notes, first = [], [], [], None
+    model, model_loo, model_config, found = base.fit, base_loo, config, ()
+    remaining = list(candidates)
+    while remaining and len(causes) < max(1, settings.max_causes):
+        tag = f"round {len(rounds) + 1}: " if rounds else ""
+        rnd, ranking, screens, round_notes = search_round(
+            runs, start if not rounds else model.params, model_config, model, model_loo, found, remaining,
+            floor.objective_sd, settings, names, say, clock, tag)
+        rounds.append(rnd)
+        notes.extend(round_notes)
+        first = first or (ranking, screens)
+        if rnd.cause is None:
+            break
+        chosen = next(c for c in rnd.candidates if c.effect == rnd.cause)
+        before = model_loo.objective
+        causes.append(Cause(chosen.effect, chosen.magnitude, chosen.magnitude_se, chosen.values,
+                            100.0 * (before - chosen.objective) / before if before > 0 else 0.0, chosen.z))
+        say(f"{tag}named {chosen.effect}; the next round starts from the model with it")
+        model, model_loo = chosen.fit, LeaveOneOut(chosen.folds, chosen.held_out)
+        model_config, found = model_config.with_effect(chosen.effect), found + (chosen.effect,)
+        remaining.remove(chosen.effect)
+
+    extended = model.params
     # what is left is judged on the extended model fitted to all runs: held-out predictions also carry
     # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
-    ext_rm = floor.remeasured if chosen is None else tuple(remeasure(r, config, extended) for r in runs)
+    ext_rm = floor.remeasured if not causes else tuple(remeasure(r, config, extended) for r in runs)
     say("0-1 test of the recordings and both models")
     with _timed(clock, "0-1 tests"):
         chaos = tuple(_chaos(r, config, base.fit.params, extended) for r in runs)
     clock["total"] = time.perf_counter() - t0
     left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
+    ranking, screens = first
+    r0 = rounds[0]
     return Diagnosis(
         sources=tuple(names), baseline=base.fit, baseline_folds=base_loo.folds, baseline_held_out=base_loo.held_out,
         baseline_objective=base_loo.objective, residuals=floor.residuals, noise=floor.noise,
         signatures=ranking.scores, screens=tuple(screens[sc.effect] for sc in ranking.scores),
-        candidates=tuple(cands), noise_objective=floor.objective, noise_objective_sd=floor.objective_sd,
-        cause=decision.cause, ambiguous=decision.ambiguous, z_critical=decision.z_critical, extended=extended,
-        extended_objective=held_out_objective(chosen.held_out if chosen else base_loo.held_out), leftovers=left,
+        candidates=r0.candidates, noise_objective=floor.objective, noise_objective_sd=floor.objective_sd,
+        cause=causes[0].name if causes else None, ambiguous=rounds[-1].ambiguous, z_critical=r0.z_critical,
+        extended=extended, extended_objective=model_loo.objective, leftovers=left,
         baseline_leftovers=tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, floor.remeasured)),
         unexplained=any(lo.above_noise for lo in left), runs=tuple(runs),
         baseline_series=tuple(rm.clean if rm else None for rm in floor.remeasured),
         extended_series=tuple(rm.clean if rm else None for rm in ext_rm), chaos=chaos,
-        notes=base.notes + decision.notes, seconds=clock)
+        notes=base.notes + tuple(notes), causes=tuple(causes), rounds=tuple(rounds), seconds=clock)
+
+
+def _only_effects(params: Params, keep: Sequence[str]) -> Params:
+    """``params`` with every effect but those in ``keep`` switched off."""
+    return params.replace(effects={k: dict(v) for k, v in params.effects.items() if k in keep})
 
 
 def _candidate_names(runs: Sequence[Run], settings: DiagnoseSettings) -> tuple[str, ...]:

@@ -16,7 +16,7 @@ from scipy import signal
 
 from model.effects import effect_by_name
 from model.params import Params
-from model.signatures import Motion, residual, signature
+from model.signatures import Motion, model_residual, signature
 from pipeline.data.runs import Run
 
 __all__ = ["measured_motion", "SignatureScore", "signature_scores"]
@@ -75,12 +75,13 @@ def signature_scores(params: Params, motions: Sequence[Motion],
     candidate's columns are regressed on it alone. (Projecting the
     parameters' own derivatives out as well does not work: the residual is
     linear in most of them, so their span plus almost any column reproduces it
-    exactly, docs/diagnose.md.) Each row (theta, phi) of each run is weighted
-    by its high-frequency noise.
+    exactly, docs/diagnose.md.) With effects already in ``params`` (a later
+    round of the search), the residual is that of the extended model. Each
+    row (theta, phi) of each run is weighted by its high-frequency noise.
     """
     rows, cands, sigs = [], {c: [] for c in candidates}, {}
     for mo in motions:
-        r1, r2 = residual(params, mo)
+        r1, r2 = model_residual(params, mo)
         w1, w2 = _weights(r1), _weights(r2)
         rows.append(np.concatenate([w1 * r1, w2 * r2]))
         for c in candidates:

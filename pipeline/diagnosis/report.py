@@ -41,6 +41,12 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
     chosen = next((c for c in d.candidates if c.effect == d.cause), None)
     return dict(
         cause=d.cause,
+        causes=[dict(name=c.name, magnitude=float(c.magnitude), magnitude_key=effect_by_name(c.name).headline,
+                     magnitude_se=_finite(c.magnitude_se), params={k: float(v) for k, v in c.params.items()},
+                     gain_percent=_finite(c.gain_percent), z=_finite(c.z)) for c in d.causes],
+        rounds=[dict(base_effects=list(r.base_effects), base_objective=_finite(r.base_objective), cause=r.cause,
+                     ambiguous=list(r.ambiguous), z_critical=float(r.z_critical),
+                     candidates=[cand(c) for c in r.candidates]) for r in d.rounds],
         magnitude=None if chosen is None else float(chosen.magnitude),
         magnitude_se=None if chosen is None else _finite(chosen.magnitude_se),
         ambiguous=list(d.ambiguous),
@@ -83,8 +89,8 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
                                                                     "candidates", "models", "leftovers")]:
         refuse_existing(p, force)
     header = (f"Model diagnosis by pendulum-rig of {', '.join(Path(s).name for s in d.sources)}\n"
-              + (f"cause: {d.cause} (held-out F_O {d.baseline_objective:.4g} -> {d.extended_objective:.4g}, "
-                 f"{d.gain_percent:.1f} % lower)" if d.cause else
+              + (f"causes: {', '.join(c.name for c in d.causes)} (held-out F_O {d.baseline_objective:.4g} -> "
+                 f"{d.extended_objective:.4g}, {d.gain_percent:.1f} % lower)" if d.cause else
                  "no unmodelled effect named: this is the paper's model refitted to the runs"))
     write_text(params_path, params_to_toml(d.extended, header), force=True)
     save_figure(dp.plot_residuals(d), out / "residuals.png", force=True)
@@ -111,6 +117,17 @@ def summary_lines(d: Diagnosis) -> list[str]:
         change = f"{d.gain_percent:.1f} % lower" if d.gain_percent >= 0 else f"{-d.gain_percent:.1f} % higher"
         lines.append(f"cause: {d.cause} (z > {d.z_critical:.2f} needed); held-out F_O {d.baseline_objective:.4g} -> "
                      f"{d.extended_objective:.4g} ({change})")
+        for k, (c, r) in enumerate(zip(d.causes[1:], d.rounds[1:]), start=2):
+            head = effect_by_name(c.name).headline
+            lines.append(f"cause {k}: {c.name}, {head} = {c.magnitude:.4g} +- {c.magnitude_se:.2g} "
+                         f"{effect_by_name(c.name).param(head).unit} (round {k}, on the model with "
+                         f"{', '.join(r.base_effects)}: held-out gain {c.gain_percent:.1f} %, z = {c.z:.1f} > "
+                         f"{r.z_critical:.2f})")
+        last = d.rounds[-1]
+        if last.cause is None:  # the search stopped at a round that named nothing
+            lines.append(f"round {len(d.rounds)}: no further cause" + (
+                f" ({' and '.join(last.ambiguous)} tie)" if last.ambiguous else
+                f" (none improves the held-out runs at z > {last.z_critical:.2f})"))
     elif d.ambiguous:
         lines.append(f"no single cause: {' and '.join(d.ambiguous)} explain the data equally well")
     else:

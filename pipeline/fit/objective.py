@@ -177,7 +177,8 @@ class Objective:
     run (1 each for the full data). Only runs with m > 0 are simulated,
     per-run integrals I_i(x) are cached, the runs missing from the cache are
     simulated together on all cores (one after another for runs shorter than
-    ``pipeline.data.runs.PARALLEL_MIN_S``, unless ``workers`` is given), and a
+    ``pipeline.data.runs.PARALLEL_MIN_S``, unless ``workers`` is given; a batch
+    of residual vectors, a Jacobian's, always on all cores), and a
     simulation that fails (or a parameter vector the model refuses) makes
     F_O = inf. ``duration_s``: the stage's first seconds of each run (None:
     whole runs); rtol, atol: the integrator's tolerances (default the config's
@@ -197,6 +198,7 @@ class Objective:
         self.atol = config.atol if atol is None else atol
         self.exps = [r.series_for(duration_s) for r in self.runs]
         self.workers = serial_if_short(self.runs, self.exps, workers)
+        self.batch_workers = workers  # a Jacobian's n + 1 vectors: enough simulations to share out
         self.lengths = np.array([e.length_rad for e in self.exps])
         self._cache: dict[tuple[bytes, int], float] = {}
         self.stats = EvalStats()
@@ -236,8 +238,9 @@ class Objective:
         """Simulated series of (params, run index) pairs on the stage's grids, all at once; None where it failed
         (``pipeline.data.runs.simulate_on_grids``)."""
         counts = SimulationCounts()
+        workers = self.workers if len(requests) <= len(self.runs) else self.batch_workers
         out = simulate_on_grids([(self.runs[i], params, self.exps[i]) for params, i in requests], self.config,
-                                rtol=self.rtol, atol=self.atol, workers=self.workers, counts=counts)
+                                rtol=self.rtol, atol=self.atol, workers=workers, counts=counts)
         self.stats.add(counts)
         return out
 

@@ -103,6 +103,8 @@ def test_the_noise_floor_is_what_quantisation_does_to_the_model():
 def tilt_case(tmp_path_factory):
     """A rig with its guide tilted by 0.01 rad, diagnosed through the CLI on 8 s runs.
 
+    One round (``--max-causes 1``): the search for a second cause is the subject of the test of two effects.
+
     The start is off as an identification without the tilt leaves it (r and I_O took part of it up),
     so the refit, the paper's values as a second reference and the scan are all on the path.
     """
@@ -112,7 +114,7 @@ def tilt_case(tmp_path_factory):
     paths = write_runs(tmp, hidden_runs(P.with_effect("guide-tilt", alpha=0.01), 8.0), "tilt")
     start = save_params(P.replace(r=1.1 * P.r, I_O=1.05 * P.I_O), tmp / "start.toml")
     result = CliRunner().invoke(app, ["diagnose", *map(str, paths), "--params", str(start),
-                                      "--out", str(tmp / "diag"), "--refit", "2"])
+                                      "--out", str(tmp / "diag"), "--refit", "2", "--max-causes", "1"])
     return tmp, paths, result
 
 
@@ -121,6 +123,8 @@ def test_rig_diagnose_names_a_hidden_tilt_and_its_size(tilt_case):
     assert result.exit_code == 0, result.output
     report = json.loads((tmp / "diag" / "report.json").read_text())
     assert report["cause"] == "guide-tilt"
+    assert [c["name"] for c in report["causes"]] == ["guide-tilt"] and len(report["rounds"]) == 1
+    assert report["causes"][0]["magnitude"] == report["magnitude"] and report["causes"][0]["gain_percent"] > 50
     cand = next(c for c in report["candidates"] if c["name"] == "guide-tilt")
     assert cand["magnitude"] == pytest.approx(0.01, rel=0.25)
     assert cand["params"]["alpha"] == cand["magnitude"]
@@ -159,15 +163,6 @@ def test_no_hidden_effect_gives_no_cause():
     assert d.extended == d.baseline.params
     for c in d.candidates:
         assert c.fit_z < d.z_critical or c.z < d.z_critical
-
-
-def test_phi_offset_and_guide_tilt_are_told_apart():
-    """Both shift the pendulum's mean angle; only the tilt also pulls the slider along the guide."""
-    for name, values in (("phi-offset", dict(delta_phi=0.01)), ("guide-tilt", dict(alpha=0.01))):
-        runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(P.with_effect(name, **values), 8.0), U0)]
-        d = diagnose(runs, P, CFG, DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2))
-        assert d.cause == name, [(c.effect, c.z, c.gain) for c in d.candidates]
-        assert d.candidate(name).magnitude == pytest.approx(0.01, rel=0.25)
 
 
 def test_the_diagnosis_needs_two_runs_and_known_candidates():
@@ -209,8 +204,28 @@ def test_rig_diagnose_reads_recordings_imported_from_csv(tmp_path):
         assert runner.invoke(app, ["import", str(csv), str(out)]).exit_code == 0
         imported.append(out)
     result = runner.invoke(app, ["diagnose", *map(str, imported), "--out", str(tmp_path / "diag"),
-                                 "--candidates", "phi-offset,guide-tilt", "--refit", "2"])
+                                 "--candidates", "phi-offset,guide-tilt", "--refit", "2", "--max-causes", "1"])
     assert result.exit_code == 0, result.output
     report = json.loads((tmp_path / "diag" / "report.json").read_text())
     assert report["cause"] == "phi-offset"
     assert report["magnitude"] == pytest.approx(0.03, rel=0.25)
+
+
+def test_two_hidden_effects_are_both_named_one_after_the_other():
+    """A tilted guide and air drag at once: the tilt first, then, on the model with it, the drag.
+
+    Two rounds at most here (that a round then names nothing and the search stops: the demo's test;
+    three pairs with the stop, on longer runs: test_diagnose_slow.py).
+    """
+    hidden = P.with_effect("guide-tilt", alpha=0.01).with_effect("air-drag", c_a=2e-5, r_a=0.1)
+    runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(hidden, 6.0, seed=5), U0)]
+    d = diagnose(runs, P, CFG, DiagnoseSettings(candidates=("phi-offset", "guide-tilt", "air-drag"), refit=2,
+                                                max_causes=2))
+    assert [c.name for c in d.causes] == ["guide-tilt", "air-drag"], [
+        [(c.effect, round(c.z, 1), round(c.gain, 3)) for c in r.candidates] for r in d.rounds]
+    tilt, drag = d.causes
+    assert tilt.magnitude == pytest.approx(0.01, rel=0.25)
+    assert drag.magnitude == pytest.approx(2e-5, rel=0.5)
+    assert drag.gain_percent > 0 and drag.z > d.rounds[1].z_critical
+    assert set(d.extended.effects) == {"guide-tilt", "air-drag"} and d.rounds[1].base_effects == ("guide-tilt",)
+    assert not d.unexplained

@@ -88,3 +88,36 @@ def test_no_hidden_effect_gives_no_cause_at_full_length(tmp_path):
 def test_the_near_miss_pair_is_told_apart_at_full_length(tmp_path, name, values):
     report = _diagnose(tmp_path, P.with_effect(name, **values), f"near-{name}")
     assert report["cause"] == name
+
+
+PAIRS = [
+    (("guide-tilt", dict(alpha=0.01)), ("air-drag", dict(c_a=2e-5, r_a=0.1))),
+    (("phi-offset", dict(delta_phi=0.02)), ("pivot-stribeck", dict(M_st=2e-3, v_st=0.8))),
+    (("theta-offset", dict(delta_theta=0.015)), ("slider-load-friction", dict(mu_N=0.04))),
+]
+
+
+@pytest.mark.parametrize("pair", PAIRS, ids=["+".join(e for e, _ in p) for p in PAIRS])
+def test_two_hidden_effects_are_both_named_and_the_search_stops(pair):
+    """Two effects at once, 20 s runs, the pair among six candidates: both named, then a round that names none."""
+    from pipeline.data.runs import prepare_run
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.fit.config import paper_fit_config
+    from test_diagnose import U0
+
+    cfg = paper_fit_config()
+    hidden = P
+    for name, values in pair:
+        hidden = hidden.with_effect(name, **values)
+    runs = [prepare_run(r, cfg, source=str(u)) for r, u in zip(hidden_runs(hidden, 20.0, seed=11), U0)]
+    names = {name for name, _ in pair}
+    others = [e for e in ("phi-offset", "guide-tilt", "air-drag", "pivot-stribeck", "theta-offset",
+                          "slider-load-friction", "crank-imbalance") if e not in names][:4]
+    d = diagnose(runs, P, cfg, DiagnoseSettings(candidates=(*names, *others), refit=2))
+    found = {c.name: c for c in d.causes}
+    assert set(found) == names, [[(c.effect, round(c.z, 1)) for c in r.candidates] for r in d.rounds]
+    for name, values in pair:
+        head = next(iter(values))
+        assert found[name].magnitude == pytest.approx(values[head], rel=0.3)
+    assert d.rounds[-1].cause is None and len(d.rounds) == 3
+    assert not d.unexplained

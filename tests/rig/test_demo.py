@@ -15,9 +15,10 @@ def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     assert result.exit_code == 0, result.output
     report = json.loads((out / "diagnosis" / "report.json").read_text())
     truth = json.loads((out / "truth.json").read_text())
-    assert truth["effect"] == "phi-offset"
-    assert report["cause"] == "phi-offset"
-    assert abs(report["magnitude"] / truth["values"]["delta_phi"] - 1) < 0.25
+    assert list(truth["effects"]) == ["phi-offset"]
+    assert report["cause"] == "phi-offset" and [c["name"] for c in report["causes"]] == ["phi-offset"]
+    assert abs(report["magnitude"] / truth["effects"]["phi-offset"]["delta_phi"] - 1) < 0.25
+    assert report["rounds"][-1]["cause"] is None  # the search went on from the extended model, and stopped
     page = (out / "index.html").read_text()
     for src in ("identification/fit.png", "diagnosis/candidates.png", "diagnosis/models.png"):
         assert f'src="{src}"' in page and (out / src).stat().st_size > 10_000
