@@ -73,7 +73,7 @@ t = time.perf_counter()
 b.sweep(P, s)
 print(time.perf_counter() - t)
 """,
-    # a short diagnosis: three 6 s runs with phi-offset hidden, two candidates
+    # a short diagnosis: three 6 s runs with phi-offset hidden, two candidates, one round (as before)
     "diagnosis": r"""
 import sys, math
 sys.path.insert(0, ".")
@@ -85,7 +85,8 @@ cfg = cfgm.paper_fit_config()
 recs = paper_runs(6.0, params=P.with_effect("phi-offset", delta_phi=0.02))
 runs = [runs_m.prepare_run(r, cfg, f"run{u}.h5") for r, u in zip(recs, PAPER_U0_V)]
 t = time.perf_counter()
-dm.diagnose(runs, P, cfg, dm.DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2))
+one = {"max_causes": 1} if "max_causes" in dm.DiagnoseSettings.__dataclass_fields__ else {}  # the same work
+dm.diagnose(runs, P, cfg, dm.DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2, **one))
 print(time.perf_counter() - t)
 """,
 }

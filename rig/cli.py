@@ -457,13 +457,16 @@ def demo_cmd(
     duration: float = typer.Option(20.0, "--duration", help="Length of each run in s (the paper: 60)."),
     speed: float = typer.Option(10.0, "--speed", help="Simulated rig's time per wall time."),
     rounds: int = typer.Option(2, "--rounds", help="Bootstrap rounds per identification stage (the paper: 20)."),
+    max_causes: int = typer.Option(3, "--max-causes", min=1, help="Causes the diagnosis names one after another "
+                                   "at most (1: stop after the first)."),
     force: bool = typer.Option(False, "--force", help="Run again over an existing demo directory."),
 ):
     """The whole story on the simulated rig: hidden effect, three runs, identification, diagnosis, report."""
     from rig.demo import run_demo
 
     t0 = time.perf_counter()
-    result = run_demo(out, effect=effect, seed=seed, duration_s=duration, speed=speed, rounds=rounds, force=force,
+    result = run_demo(out, effect=effect, seed=seed, duration_s=duration, speed=speed, rounds=rounds,
+                      max_causes=max_causes, force=force,
                       say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
     found = ", ".join(c["name"] for c in result.diagnosis["causes"]) or "none"
     typer.echo(f"hidden: {', '.join(result.effects) or 'none'} {result.truth}; found: {found} "

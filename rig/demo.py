@@ -71,7 +71,7 @@ def shipped_rig_config() -> Path:
 
 
 def run_demo(out, *, effect: str | None = None, seed: int | None = None, duration_s: float = 20.0,
-             speed: float = 10.0, rounds: int = 2, force: bool = False,
+             speed: float = 10.0, rounds: int = 2, max_causes: int = 3, force: bool = False,
              say: Callable[[str], None] = print) -> DemoResult:
     """Run the demo into directory ``out`` (see the module docstring).
 
@@ -139,7 +139,7 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
 
     say("3/4 diagnosis: what the model gets wrong, the cause, the gain")
     t = time.perf_counter()
-    d = diagnose(runs, fit.params, config, DiagnoseSettings(), progress=lambda s: say(f"    {s}"))
+    d = diagnose(runs, fit.params, config, DiagnoseSettings(max_causes=max_causes), progress=lambda s: say(f"    {s}"))
     report = write_report(d, out / "diagnosis", force=True)
     for line in summary_lines(d):
         say(f"    {line}")

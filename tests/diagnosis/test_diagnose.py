@@ -118,6 +118,7 @@ def tilt_case(tmp_path_factory):
     return tmp, paths, result
 
 
+@pytest.mark.slow  # the whole catalogue on 8 s runs: four minutes on two cores (60 s runs: test_diagnose_slow.py)
 def test_rig_diagnose_names_a_hidden_tilt_and_its_size(tilt_case):
     tmp, _, result = tilt_case
     assert result.exit_code == 0, result.output
@@ -143,8 +144,11 @@ def test_rig_diagnose_names_a_hidden_tilt_and_its_size(tilt_case):
     assert "cause: guide-tilt" in result.output
 
 
-def test_rig_diagnose_refuses_to_overwrite_and_bad_input(tilt_case):
-    tmp, paths, _ = tilt_case
+def test_rig_diagnose_refuses_to_overwrite_and_bad_input(tmp_path):
+    tmp = tmp_path
+    paths = write_runs(tmp, hidden_runs(P, 3.0, noise_rad=0.0), "short")
+    (tmp / "diag").mkdir()
+    (tmp / "diag" / "report.json").write_text("{}\n")  # an earlier report
     runner = CliRunner()
     again = runner.invoke(app, ["diagnose", *map(str, paths), "--out", str(tmp / "diag")])
     assert again.exit_code == 2 and "exists" in again.output and "--force" in again.output
@@ -155,6 +159,7 @@ def test_rig_diagnose_refuses_to_overwrite_and_bad_input(tilt_case):
     assert not (tmp / "other" / "report.json").exists()
 
 
+@pytest.mark.slow  # the whole catalogue on 8 s runs (60 s runs: test_diagnose_slow.py)
 def test_no_hidden_effect_gives_no_cause():
     runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(P, 8.0, seed=3), U0)]
     d = diagnose(runs, P, CFG, DiagnoseSettings(refit=2))
@@ -190,7 +195,9 @@ def test_the_scan_grid_reaches_past_each_anchor_and_stays_in_bounds():
 
 
 def test_rig_diagnose_reads_recordings_imported_from_csv(tmp_path):
-    # another acquisition system's CSV: no stored profile or initial state, the voltage from its samples
+    # another acquisition system's CSV: no stored profile or initial state, the voltage from its samples, no
+    # encoder resolution (found in the data). One candidate: telling it from its near miss, the guide's tilt,
+    # is test_diagnose_slow.py's
     from pipeline.data.recording import export_csv
 
     recs = hidden_runs(P.with_effect("phi-offset", delta_phi=0.03), 5.0)
@@ -204,13 +211,14 @@ def test_rig_diagnose_reads_recordings_imported_from_csv(tmp_path):
         assert runner.invoke(app, ["import", str(csv), str(out)]).exit_code == 0
         imported.append(out)
     result = runner.invoke(app, ["diagnose", *map(str, imported), "--out", str(tmp_path / "diag"),
-                                 "--candidates", "phi-offset,guide-tilt", "--refit", "2", "--max-causes", "1"])
+                                 "--candidates", "phi-offset", "--max-causes", "1"])
     assert result.exit_code == 0, result.output
     report = json.loads((tmp_path / "diag" / "report.json").read_text())
     assert report["cause"] == "phi-offset"
     assert report["magnitude"] == pytest.approx(0.03, rel=0.25)
 
 
+@pytest.mark.slow  # six minutes on a loaded 2-core machine
 def test_two_hidden_effects_are_both_named_one_after_the_other():
     """A tilted guide and air drag at once: the tilt first, then, on the model with it, the drag.
 

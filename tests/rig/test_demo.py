@@ -10,7 +10,9 @@ from rig.cli import app
 
 def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     out = tmp_path / "demo"
-    args = ["demo", "--effect", "phi-offset", "--duration", "6", "--rounds", "1", "--speed", "20", "--out", str(out)]
+    # one cause at most: the search for a second is the subject of tests/diagnosis (two hidden effects)
+    args = ["demo", "--effect", "phi-offset", "--duration", "6", "--rounds", "1", "--speed", "20", "--max-causes", "1",
+            "--out", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     report = json.loads((out / "diagnosis" / "report.json").read_text())
@@ -18,7 +20,7 @@ def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     assert list(truth["effects"]) == ["phi-offset"]
     assert report["cause"] == "phi-offset" and [c["name"] for c in report["causes"]] == ["phi-offset"]
     assert abs(report["magnitude"] / truth["effects"]["phi-offset"]["delta_phi"] - 1) < 0.25
-    assert report["rounds"][-1]["cause"] is None  # the search went on from the extended model, and stopped
+    assert len(report["rounds"]) == 1
     page = (out / "index.html").read_text()
     for src in ("identification/fit.png", "diagnosis/candidates.png", "diagnosis/models.png"):
         assert f'src="{src}"' in page and (out / src).stat().st_size > 10_000
