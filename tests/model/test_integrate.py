@@ -53,7 +53,8 @@ def test_compiled_rhs_matches_a_plain_python_transcription():
         np.testing.assert_allclose(derivative(P, y, u), make_rhs(P, u)(0.0, y), rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("method, tol", [("RK45", 1e-12), ("DOP853", 1e-11)])
+# DOP853 in the slow suite: its kernel's first compile costs one to two minutes on a fresh machine (CI)
+@pytest.mark.parametrize("method, tol", [("RK45", 1e-12), pytest.param("DOP853", 1e-11, marks=pytest.mark.slow)])
 def test_energy_is_conserved_without_resistance_or_drive(method, tol):
     # The model's check: the equations must conserve energy when nothing drives or
     # damps them, so the integrator runs tight enough not to hide a 1e-9 drift.
@@ -73,8 +74,8 @@ def periodic_reference():
     return scipy_reference(P, lambda t: -10.8, PAPER_Y0, (0.0, 60.0))
 
 
-@pytest.mark.parametrize("options", [{}, dict(method="DOP853", rtol=1e-10, atol=1e-10)],
-                         ids=["default", "DOP853"])
+@pytest.mark.parametrize("options", [{}, pytest.param(dict(method="DOP853", rtol=1e-10, atol=1e-10),
+                                                     marks=pytest.mark.slow)], ids=["default", "DOP853"])
 def test_periodic_run_matches_scipy_dop853_to_1e6_rad_over_60s(periodic_reference, options):
     sols = periodic_reference
     r = simulate(P, u=-10.8, t_span=(0.0, 60.0), **options)
