@@ -457,8 +457,9 @@ def demo_cmd(
     duration: float = typer.Option(20.0, "--duration", help="Length of each run in s (the paper: 60)."),
     speed: float = typer.Option(10.0, "--speed", help="Simulated rig's time per wall time."),
     rounds: int = typer.Option(2, "--rounds", help="Bootstrap rounds per identification stage (the paper: 20)."),
-    max_causes: int = typer.Option(3, "--max-causes", min=1, help="Causes the diagnosis names one after another "
-                                   "at most (1: stop after the first)."),
+    max_causes: int = typer.Option(None, "--max-causes", min=1, help="Causes the diagnosis names one after another "
+                                   "at most (default: as many as effects hidden, to keep the demo short; rig "
+                                   "diagnose goes on until a round names none)."),
     force: bool = typer.Option(False, "--force", help="Run again over an existing demo directory."),
 ):
     """The whole story on the simulated rig: hidden effect, three runs, identification, diagnosis, report."""

@@ -71,7 +71,7 @@ def shipped_rig_config() -> Path:
 
 
 def run_demo(out, *, effect: str | None = None, seed: int | None = None, duration_s: float = 20.0,
-             speed: float = 10.0, rounds: int = 2, max_causes: int = 3, force: bool = False,
+             speed: float = 10.0, rounds: int = 2, max_causes: int | None = None, force: bool = False,
              say: Callable[[str], None] = print) -> DemoResult:
     """Run the demo into directory ``out`` (see the module docstring).
 
@@ -103,6 +103,9 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     hidden = paper_params()
     for name, values in truth.items():
         hidden = hidden.with_effect(name, **values)
+    # to keep the demo to minutes, its search stops after as many causes as it hid (rig diagnose goes on
+    # until a round names none); the page says so
+    max_causes = max(1, len(hidden_names)) if max_causes is None else max_causes
     clock = {}
 
     say(f"1/4 a simulated rig with an effect hidden in it; three runs through its serial devices "
@@ -140,6 +143,9 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     say("3/4 diagnosis: what the model gets wrong, the cause, the gain")
     t = time.perf_counter()
     d = diagnose(runs, fit.params, config, DiagnoseSettings(max_causes=max_causes), progress=lambda s: say(f"    {s}"))
+    if len(d.causes) == max_causes:
+        say(f"    (the demo's search stopped at {max_causes} cause{'s' if max_causes > 1 else ''}, as many as it hid; "
+            "rig diagnose goes on until a round names none)")
     report = write_report(d, out / "diagnosis", force=True)
     for line in summary_lines(d):
         say(f"    {line}")
