@@ -170,6 +170,16 @@ def test_no_hidden_effect_gives_no_cause():
         assert c.fit_z < d.z_critical or c.z < d.z_critical
 
 
+@pytest.mark.slow  # two diagnoses of 8 s runs: three minutes on two cores
+def test_phi_offset_and_guide_tilt_are_told_apart():
+    """Both shift the pendulum's mean angle; only the tilt also pulls the slider along the guide."""
+    for name, values in (("phi-offset", dict(delta_phi=0.01)), ("guide-tilt", dict(alpha=0.01))):
+        runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(P.with_effect(name, **values), 8.0), U0)]
+        d = diagnose(runs, P, CFG, DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2))
+        assert d.cause == name, [(c.effect, c.z, c.gain) for c in d.candidates]
+        assert d.candidate(name).magnitude == pytest.approx(0.01, rel=0.25)
+
+
 def test_the_diagnosis_needs_two_runs_and_known_candidates():
     recs = hidden_runs(P, 3.0, noise_rad=0.0)
     run = prepare_run(recs[0], CFG, source="a")
