@@ -21,6 +21,7 @@ import math
 import signal
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -200,32 +201,51 @@ def _meta(h: dict, status: str, first_ticks, initial, stats: AcquisitionStats, p
 class DeviceClock:
     """Device time now (s, the recording's time), from when frames arrived.
 
-    Extrapolates from the last frame received at the rate device time has run
-    against host time so far (1 for hardware; the simulated rig's speed), and is
-    never earlier than just after the last frame received, so that every frame
-    already recorded precedes any command timed by it. It never runs backwards.
+    A frame stamped t_i that arrived at host time h_i was made no later than h_i,
+    so device time at host time h is at least t_i + ratio (h - h_i); the clock
+    takes the largest of these bounds over the frames of the last window_s of
+    host time. A host that reads its frames late (a loaded machine) therefore
+    cannot make the clock lag, as long as some frame of the window came on time;
+    the window keeps a rate error (a crystal's 100 ppm) to ratio error x window_s.
+    The clock is never earlier than just after the last frame received and never
+    runs backwards.
+
+    ratio: device seconds per host second (1 for hardware, a simulated rig's
+    speed); None estimates it from the first and the latest frame (1 until
+    MIN_BASELINE_S of host time), for a device whose speed is not known.
     """
 
-    MIN_BASELINE_S = 0.1  # host time before the rate is estimated rather than taken as 1
+    MIN_BASELINE_S = 0.1
 
-    def __init__(self, rate_hz: float):
+    def __init__(self, rate_hz: float, ratio: float | None = None, window_s: float = 2.0):
         self._after_s = 0.5 / rate_hz
+        self._ratio, self._window_s = ratio, window_s
+        self._frames: deque[tuple[float, float]] = deque()  # (host s, device s) of the last window_s
         self._first: tuple[float, float] | None = None
-        self._last: tuple[float, float] | None = None
+        self._t_last = -math.inf
         self._now = -math.inf
 
     def update(self, host_s: float, t_s: float) -> None:
-        if self._first is None:
-            self._first = (host_s, t_s)
-        self._last = (host_s, t_s)
+        self._first = self._first or (host_s, t_s)
+        self._frames.append((host_s, t_s))
+        while self._frames[0][0] < host_s - self._window_s:
+            self._frames.popleft()
+        self._t_last = max(self._t_last, t_s)
+
+    def ratio(self) -> float:
+        """Device seconds per host second, given or estimated."""
+        if self._ratio is not None:
+            return self._ratio
+        (h0, t0), (h1, t1) = self._first, self._frames[-1]
+        return (t1 - t0) / (h1 - h0) if h1 - h0 >= self.MIN_BASELINE_S else 1.0
 
     def now(self, host_s: float) -> float | None:
         """Device time at host time host_s (time.monotonic()), or None before the first frame."""
-        if self._last is None:
+        if not self._frames:
             return None
-        (h0, t0), (h1, t1) = self._first, self._last
-        ratio = (t1 - t0) / (h1 - h0) if h1 - h0 >= self.MIN_BASELINE_S else 1.0
-        self._now = max(t1 + ratio * (host_s - h1), t1 + self._after_s, self._now)
+        r = self.ratio()
+        bound = max(t - r * h for h, t in self._frames) + r * host_s
+        self._now = max(bound, self._t_last + self._after_s, self._now)
         return self._now
 
 
@@ -349,7 +369,8 @@ def dry_run(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out=None
 def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, force: bool = False,
             source: str = "hardware", params_toml: str = "", notes_toml: str = "",
             on_status: Callable[[RunStatus], None] | None = None,
-            notify: Callable[[str], None] | None = None, restore_signals: bool = True) -> AcquisitionResult:
+            notify: Callable[[str], None] | None = None, restore_signals: bool = True,
+            clock_ratio: float | None = None) -> AcquisitionResult:
     """Record a run to ``out`` (HDF5, docs/format.md) with its raw log ``out + '.raw'``.
 
     profile: the voltage profile (V) from lead_in_s on; duration_s: its length (s).
@@ -357,6 +378,8 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
     simulated rig's parameters out); notes_toml: TOML tables added to its ``config``.
     on_status: called with a RunStatus every 0.25 s; notify: called with a line of
     text when the run starts stopping and for a Ctrl-C during the shutdown.
+    clock_ratio: device seconds per host second, by which commands are timed
+    (acquire_sim passes the simulated rig's speed); None estimates it.
 
     RigError before anything is switched on (a voltage outside the limits, an
     existing output without force, a device that does not answer). Once the supply
@@ -387,7 +410,7 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
         enc.close()
         supply.close()
         raise
-    run = _Run(cfg, plan, out, force, header, supply, enc, rawlog)
+    run = _Run(cfg, plan, out, force, header, supply, enc, rawlog, clock_ratio)
     with _SignalGuard(notify, restore_signals) as guard:
         return run.execute(guard, on_status, notify)
 
@@ -395,12 +418,12 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
 class _Run:
     """The state of one acquisition between switching on and closing the files."""
 
-    def __init__(self, cfg, plan, out, force, header, supply, enc, rawlog):
+    def __init__(self, cfg, plan, out, force, header, supply, enc, rawlog, clock_ratio):
         self.cfg, self.plan, self.out, self.force, self.header = cfg, plan, out, force, header
         self.supply, self.enc, self.rawlog = supply, enc, rawlog
         self.rate_hz = enc.info.rate_hz
         self.builder = SampleBuilder(cfg.encoder.theta, cfg.encoder.phi)
-        self.clock = DeviceClock(self.rate_hz)
+        self.clock = DeviceClock(self.rate_hz, clock_ratio)
         self.counts = Counts()
         self.writer: RecordingWriter | None = None
         self.pending: list[dict] = []  # samples received before the writer exists
@@ -696,7 +719,8 @@ def acquire_sim(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out,
                                       "faults": _faults_text(faults)})]) + acquire_kw.pop("notes_toml", "")
     with simulated_rig(cfg, params, speed=speed, faults=faults) as (sim, sim_cfg):
         result = acquire(sim_cfg, profile, duration_s, out, force=force, source="simulated",
-                         params_toml=params_toml if reveal_params else "", notes_toml=notes, **acquire_kw)
+                         params_toml=params_toml if reveal_params else "", notes_toml=notes,
+                         clock_ratio=speed, **acquire_kw)
         try:
             state = sim.state()
         except RuntimeError:

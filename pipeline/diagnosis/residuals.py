@@ -154,10 +154,11 @@ def run_residuals(name: str, exp: AngleSeries, sim: AngleSeries, noise: NoiseLev
     """The residual signatures of one run; the first skip_rad of crank travel (the start) is left out."""
     start = int(round(skip_rad / exp.step_rad))
     sl = slice(start, min(len(exp), len(sim)))
-    if sl.stop - start < 2 * int(round(TWO_PI / exp.step_rad)):
+    # one full turn after the start is the least that puts data in every crank-phase bin
+    if sl.stop - start < int(round(TWO_PI / exp.step_rad)):
         raise RigError(f"the crank turns {exp.length_rad / TWO_PI:.1f} revolutions in the part of the run that is "
-                       f"compared (the simulation reaches {len(sim) * exp.step_rad / TWO_PI:.1f}): too little to "
-                       f"show residuals after the first {skip_rad / TWO_PI:.0f}; give a longer run",
+                       f"compared (the simulation reaches {len(sim) * exp.step_rad / TWO_PI:.1f}): residuals need "
+                       f"one full turn after the first {skip_rad / TWO_PI:.0f}; give a longer run",
                        path=name, field="theta")
     theta = exp.theta_rad[sl]
     phi = exp.phi_rad[sl]

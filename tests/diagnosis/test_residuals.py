@@ -86,3 +86,21 @@ def test_run_residuals_of_a_known_discrepancy():
     np.testing.assert_allclose(res.by_crank_phase_phi.mean, offset + 0.002 * np.cos(3 * res.by_crank_phase_phi.centres),
                                atol=3e-4)
     assert np.all(np.abs(res.omega_residual_rad_s) < 1e-9)
+
+
+def test_run_residuals_needs_one_full_turn_after_the_start():
+    from model.errors import RigError
+    step = 2 * math.pi / 3124
+    for turns, ok in ((1.9, False), (2.05, True)):
+        theta = -np.arange(0, turns * 2 * math.pi, step)
+        t = -theta / 9.0
+        phi = 0.5 * np.sin(7.0 * t)
+        exp = angle_series(t, theta, phi)
+        sim = angle_series(t, theta, phi, direction=exp.direction, theta0_rad=exp.theta0_rad, n_points=len(exp))
+        nl = noise_level(_recording(theta, phi, t))
+        if ok:
+            res = run_residuals("run", exp, sim, nl, skip_rad=2 * math.pi)
+            assert np.all(res.by_crank_phase_phi.count > 0)
+        else:
+            with pytest.raises(RigError, match="one full turn after the first 1"):
+                run_residuals("run", exp, sim, nl, skip_rad=2 * math.pi)

@@ -82,6 +82,19 @@ def assert_matches_model(rec, params, profile, t_dev):
     return ref
 
 
+def assert_commands_timed(ct, cu, sim, t_dev):
+    """Each command (recording time ct, setpoint cu) was timed just before the simulated supply applied it.
+
+    The device takes a setpoint at its next engine pass (a block), and the host's
+    device time lags by a read interval (20 ms of wall time when the machine is
+    idle; the bound allows a loaded one five times that, and still catches a
+    command timed by a stale clock).
+    """
+    for t_cmd, u in zip(ct, cu):
+        delay = max(t for t, v in sim.voltage_log if v == u) - t_dev[0] - t_cmd
+        assert -0.005 < delay < 2 * sim.block_s + 0.1 * sim.speed
+
+
 def assert_same_samples(a, b, n=None):
     for name in SERIES:
         x, y = getattr(a, name), getattr(b, name)
@@ -108,7 +121,7 @@ def test_acquire_matches_a_direct_simulation_of_the_model(tmp_path, how):
     with sim_rig(ModelPlant(params), speed=2.0) as sim:
         cfg = rig_cfg(sim)
         if how == "function":
-            result = acquire(cfg, VoltageProfile.step(-9.0), 2.0, out)
+            result = acquire(cfg, VoltageProfile.step(-9.0), 2.0, out, clock_ratio=sim.speed)
             assert result.status == "complete" and result.exit_code == 0 and result.supply_safe
         else:
             proc = cli("acquire", "--config", cfg_file(tmp_path, cfg), "--voltage", -9.0, "--duration", 2.0,
@@ -139,13 +152,8 @@ def test_acquire_matches_a_direct_simulation_of_the_model(tmp_path, how):
     assert len(cu) >= 5 and cu[-1] == 0.0
     assert np.all(np.abs(np.diff(cu)[:-1]) <= BASE.supply.slew_V_per_s * np.diff(ct)[:-1] + 0.0011)
     assert ct[np.argmax(cu == -9.0)] - ct[0] >= 9.0 / BASE.supply.slew_V_per_s - 0.05
-    # ... and commanded (in the recording's time) just before the simulated supply applied it:
-    # the device takes a setpoint at its next engine pass (a block), and the host's device time
-    # lags by a read interval (20 ms of wall time when the machine is idle; the bound allows a
-    # loaded one five times that, and still catches a command timed by a stale clock)
-    for t_cmd, u in zip(ct, cu):
-        delay = max(t for t, v in sim.voltage_log if v == u) - t_dev[0] - t_cmd
-        assert -0.005 < delay < 2 * sim.block_s + 0.1 * sim.speed
+    # ... and commanded (in the recording's time) just before the simulated supply applied it
+    assert_commands_timed(ct, cu, sim, t_dev)
     # metadata: enough to repeat the run
     assert rig_config_from_toml(m.config).to_toml() == cfg.to_toml()
     run = tomllib.loads(m.config)["run"]
@@ -200,7 +208,7 @@ def test_a_ramp_profile_from_toml_is_followed_in_device_time(tmp_path):
                                         't_start_s = 0.3\nt_end_s = 1.3\n')
     profile = load_profile(tmp_path / "ramp.toml")
     with sim_rig(speed=2.0) as sim:
-        result = acquire(rig_cfg(sim), profile, 1.6, tmp_path / "run.h5")
+        result = acquire(rig_cfg(sim), profile, 1.6, tmp_path / "run.h5", clock_ratio=sim.speed)
     rec = read_recording(result.path)
     lead = BASE.acquisition.lead_in_s
     target = np.array([0.0 if t < lead else profile(t - lead) for t in rec.time_s])
@@ -218,6 +226,30 @@ def test_a_ramp_profile_from_toml_is_followed_in_device_time(tmp_path):
     hold = (rec.time_s > lead + 1.4) & (rec.time_s < lead + 1.6)
     assert np.all(rec.voltage_V[hold] == -6.0) and np.all(rec.voltage_V[rec.time_s < lead] == 0.0)
     assert np.all(rec.voltage_V <= 0.0) and rec.voltage_V.min() == -6.0  # never beyond the profile
+
+
+def test_a_host_that_reads_late_still_times_its_commands_by_the_device(tmp_path):
+    # a display that computes for 0.15 s of every 0.25 s and holds the interpreter for up to
+    # 0.1 s at a time: the reader thread stamps its chunks late, in bursts (a loaded machine)
+    def busy(status):
+        end = time.monotonic() + 0.15
+        while time.monotonic() < end:
+            pass
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.1)
+    try:
+        with sim_rig(speed=2.0) as sim:
+            result = acquire(rig_cfg(sim), VoltageProfile.step(-9.0), 2.0, tmp_path / "run.h5", on_status=busy,
+                             clock_ratio=sim.speed)
+            assert result.status == "complete"
+    finally:
+        sys.setswitchinterval(switch)
+    rec = read_recording(result.path)
+    applied = VoltageProfile.from_json(rec.meta.voltage_profile)
+    ct, cu = np.array(applied.t_s[::2]), np.array(applied.u_V[::2])
+    assert len(cu) >= 3 and cu.min() == -9.0  # the host's turns are few: so are the slew's steps
+    assert_commands_timed(ct[:-1], cu[:-1], sim, device_times(rec, sim))  # the last, 0 V, is the shutdown's
 
 
 # ------------------------------------------------------------------ faults
@@ -528,14 +560,26 @@ def test_initial_state_fits_a_line_and_the_clock_never_runs_back():
     assert (ic.theta_rad, ic.phi_rad) == (0.3, -0.1)
     assert ic.theta_dot_rad_s == pytest.approx(-2.0, rel=1e-9) and ic.phi_dot_rad_s == pytest.approx(0.5, rel=1e-9)
     assert initial_state(t[:1], t[:1], t[:1]) is None
-    clock = DeviceClock(RATE)
+    clock = DeviceClock(RATE, ratio=4.0)  # a simulated rig at speed 4
     assert clock.now(0.0) is None
     clock.update(10.0, 1.0)
-    assert clock.now(10.01) == pytest.approx(1.01)  # rate 1 until there is a baseline
-    clock.update(10.5, 3.0)  # device time runs 4x: a simulated rig at speed 4
+    assert clock.now(10.1) == pytest.approx(1.4)
+    clock.update(10.5, 2.6)  # a chunk read 0.1 s late: the first frame's bound holds
     assert clock.now(10.6) == pytest.approx(3.4)
-    clock.update(10.6, 3.2)  # a late chunk: the extrapolation went too far; no step back
-    assert clock.now(10.6) == pytest.approx(3.4)
+    clock.update(10.6, 3.8)  # one on time again after a stale estimate: it catches up at once
+    assert clock.now(10.6) == pytest.approx(3.8, abs=1e-3)  # just after that frame
+    clock.update(10.61, 3.7)  # late, and behind the clock already given: no step back
+    assert clock.now(10.61) == pytest.approx(3.84, abs=1e-3)
+    # a host that reads every chunk 0.3 s late for longer than the window (2 s) comes to trust the late bounds
+    on_time = lambda h: 3.8 + 4.0 * (h - 10.6)  # noqa: E731
+    for k in range(40):
+        clock.update(11.0 + 0.1 * k, on_time(11.0 + 0.1 * k - 0.3))
+    assert clock.now(15.0) == pytest.approx(on_time(15.0 - 0.3), rel=1e-9)
+    unknown = DeviceClock(RATE)  # a device of unknown speed: rate 1 until there is a baseline, then measured
+    unknown.update(10.0, 1.0)
+    assert unknown.now(10.01) == pytest.approx(1.01)
+    unknown.update(10.5, 3.0)
+    assert unknown.ratio() == pytest.approx(4.0) and unknown.now(10.6) == pytest.approx(3.4)
 
 
 def test_the_live_display_shows_the_run():
