@@ -1,13 +1,13 @@
 """The diagnosis's report: JSON (keys documented in docs/diagnose.md), figures, the extended parameter set."""
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 from model.effects import effect_by_name
 from model.files import refuse_existing, write_text
 from model.params import params_to_toml
+from pipeline.data.reports import is_stdout, write_json
 from pipeline.diagnosis.diagnose import Candidate, Diagnosis
 from pipeline.diagnosis.noise import Leftover
 
@@ -84,8 +84,8 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     params_path = out / "extended.toml"
-    json_path = Path(json_path) if json_path is not None else out / "report.json"
-    for p in [params_path, json_path] + [out / f"{n}.png" for n in ("residuals", "signatures", "harmonics",
+    json_path = json_path if json_path is not None else out / "report.json"
+    for p in [params_path] + ([] if is_stdout(json_path) else [json_path]) + [out / f"{n}.png" for n in ("residuals", "signatures", "harmonics",
                                                                     "candidates", "models", "leftovers")]:
         refuse_existing(p, force)
     header = (f"Model diagnosis by pendulum-rig of {', '.join(Path(s).name for s in d.sources)}\n"
@@ -100,7 +100,7 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     save_figure(dp.plot_models(d, d.runs, d.baseline_series, d.extended_series), out / "models.png", force=True)
     save_figure(dp.plot_leftovers(d, d.baseline_leftovers), out / "leftovers.png", force=True)
     data = report_json(d, str(params_path))
-    write_text(json_path, json.dumps(data, indent=2, default=str) + "\n", force=True)
+    write_json(json_path, data, force=True)
     return data
 
 

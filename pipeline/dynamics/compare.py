@@ -24,7 +24,6 @@ reliable enough to decide (docs/identify.md).
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,8 +34,8 @@ from scipy import signal, stats
 
 from model.errors import RigError
 from model.integrate import simulate_batch
-from model.files import write_text
 from model.params import Params
+from pipeline.data.reports import write_json
 from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries, angle_series, uniform_grid
 from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
@@ -272,15 +271,7 @@ def _speed_after(t, theta, transient_s):
 
 def save_comparison(result: Comparison, path, *, force: bool = False) -> Path:
     """The comparison's numbers as JSON (atomic; no overwrite without force)."""
-    return write_text(path, json.dumps(result.summary(), indent=2, default=_json_default) + "\n", force=force)
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
+    return write_json(path, result.summary(), force=force)
 
 
 def plot_comparison(result: Comparison) -> dict:

@@ -11,7 +11,6 @@ test on the section series of phi on the circle (docs/chaos.md).
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 
@@ -20,12 +19,12 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections, simulate
-from model.files import write_text
 from model.params import Params
 from pipeline.dynamics.chaos import phi_on_circle
 from pipeline.dynamics.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
                              power_spectrum)
 from pipeline.data.signals import uniform_grid
+from pipeline.data.reports import write_json
 
 TWO_PI = 2.0 * math.pi
 SWEEP_TRANSIENT_S = 300.0    # per step of a quasi-static sweep (issue 3: at least 300 s)
@@ -259,4 +258,4 @@ def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int 
 
 def write_orbit_json(orbit: SteadyOrbit, path, *, force: bool = False):
     """Write :meth:`SteadyOrbit.summary` as JSON, atomically; refuses to overwrite without force."""
-    return write_text(path, json.dumps(orbit.summary(), indent=2) + "\n", force, mkdir=False)
+    return write_json(path, orbit.summary(), force, mkdir=False)

@@ -18,7 +18,6 @@ Choices and their reasons: ``docs/identify.md``.
 """
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,8 +26,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from model.errors import RigError
-from model.files import refuse_existing, write_text
+from model.files import refuse_existing
 from model.params import Params
+from pipeline.data.reports import write_json
 from pipeline.data.runs import Run, simulate_on_grids
 from pipeline.data.signals import AngleSeries
 from pipeline.fit.bootstrap_restart import Progress, RestartResult, bootstrap_restart
@@ -412,5 +412,5 @@ def write_report(result: IdentifyResult, runs: Sequence[Run], directory, *, forc
                        d / "fit.png", force),
            save_figure(plot_restart_history([(s.stage.name, *s.history) for s in result.stages]),
                        d / "restarts.png", force)]
-    write_text(json_path, json.dumps(result_summary(result), indent=2) + "\n", force=force)
+    write_json(json_path, result_summary(result), force=force)
     return out + [json_path]

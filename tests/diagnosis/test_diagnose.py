@@ -221,9 +221,11 @@ def test_rig_diagnose_reads_recordings_imported_from_csv(tmp_path):
         assert runner.invoke(app, ["import", str(csv), str(out)]).exit_code == 0
         imported.append(out)
     result = runner.invoke(app, ["diagnose", *map(str, imported), "--out", str(tmp_path / "diag"),
-                                 "--candidates", "phi-offset", "--max-causes", "1"])
+                                 "--candidates", "phi-offset", "--max-causes", "1", "--json", "-"])
     assert result.exit_code == 0, result.output
-    report = json.loads((tmp_path / "diag" / "report.json").read_text())
+    report = json.loads(result.stdout)  # --json -: the report alone on standard output, the progress on stderr
+    assert "cause: phi-offset" in result.stderr and not (tmp_path / "diag" / "report.json").exists()
+    assert (tmp_path / "diag" / "extended.toml").exists()
     assert report["cause"] == "phi-offset"
     assert report["magnitude"] == pytest.approx(0.03, rel=0.25)
 

@@ -109,6 +109,13 @@ def test_rig_chaos_and_portrait_on_a_recording(tmp_path):
     assert r.exit_code == 0, r.output
     assert "K =" in r.output and "periodic, period 3" in r.output
     assert json.loads(js.read_text())["period"] == 3
+    # --json -: the JSON alone on standard output, the human lines on standard error
+    r = runner.invoke(app, ["chaos", str(rec), "--transient", "100", "--json", "-"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    assert d["period"] == 3 and "mean crank speed" in r.stderr and "mean crank speed" not in r.stdout
+    from importlib import metadata
+    assert d["software"]["libraries"].startswith(f"numpy {metadata.version('numpy')}, scipy {metadata.version('scipy')}")
     png = tmp_path / "p.png"
     r = runner.invoke(app, ["portrait", str(rec), "--transient", "100", "--out", str(png)])
     assert r.exit_code == 0, r.output

@@ -97,5 +97,10 @@ def test_compare_prints_the_table_and_saves_json(files, tmp_path):
     assert "not chaotic over this run" in result.output
     assert json.loads(out.read_text())["chaotic"] is False
     assert len(list((tmp_path / "figs").glob("*.png"))) == 5
-    again = CliRunner().invoke(app, ["compare", str(runs[0]), "--out", str(out)])
+    again = CliRunner().invoke(app, ["compare", str(runs[0]), "--json", str(out)])  # --out is its old name
     assert again.exit_code == 2 and "exists" in again.output
+    piped = CliRunner().invoke(app, ["compare", str(runs[0]), "--params", str(PAPER_TOML), "--transient", "0.5",
+                                     "--json", "-"])
+    assert piped.exit_code == 0, piped.output
+    assert json.loads(piped.stdout) == {**json.loads(out.read_text()), "software": json.loads(piped.stdout)["software"]}
+    assert "0-1 test K" in piped.stderr

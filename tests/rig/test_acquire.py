@@ -124,7 +124,7 @@ def test_acquire_matches_a_direct_simulation_of_the_model(tmp_path, how):
             result = acquire(cfg, VoltageProfile.step(-9.0), 2.0, out, clock_ratio=sim.speed)
             assert result.status == "complete" and result.exit_code == 0 and result.supply_safe
         else:
-            proc = cli("acquire", "--config", cfg_file(tmp_path, cfg), "--voltage", -9.0, "--duration", 2.0,
+            proc = cli("acquire", "--config", cfg_file(tmp_path, cfg), "--u0", -9.0, "--duration", 2.0,
                        "--out", out)
             stdout, stderr = proc.communicate(timeout=60)
             assert proc.returncode == 0, stderr
@@ -177,7 +177,7 @@ def test_acquire_sim_keeps_a_hidden_effect_out_of_the_recording(tmp_path):
     params = paper_params().with_effect("crank-imbalance", m_e_e=5e-4, delta=0.3)
     (tmp_path / "hidden.toml").write_text(params_to_toml(params))
     out = tmp_path / "sim.h5"
-    proc = cli("acquire", "--sim", "--params", tmp_path / "hidden.toml", "--speed", 3, "--voltage", -9.5,
+    proc = cli("acquire", "--sim", "--params", tmp_path / "hidden.toml", "--speed", 3, "--u0", -9.5,
                "--duration", 2.0, "--out", out)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
