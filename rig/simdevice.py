@@ -226,6 +226,9 @@ class SimRig:
     device time per plant step, s (None: one engine pass, ``ENGINE_PASS_S * speed``:
     the plant is then called about 200 times a wall second at any speed, each call
     costing about half a millisecond, so 20 x real time keeps up as 1 x does).
+    round_rate: the sample timer divides the tick clock by a whole number, so a rate
+    set with ``RATE`` becomes ``tick_hz / round(tick_hz / rate)`` (3124 Hz: 3125 Hz),
+    which ``RATE?`` then reports (docs/protocol.md, Sect. 1.5); False: kept exactly.
 
     Use as a context manager (or ``start()`` and ``stop()``).
     """
@@ -245,6 +248,7 @@ class SimRig:
         baud: int = 921600,
         block_s: float | None = None,
         faults: Faults = Faults(),
+        round_rate: bool = False,
     ):
         if not speed > 0:
             raise ValueError("speed must be > 0")
@@ -257,6 +261,7 @@ class SimRig:
         # that keeps up with the rig must not lose frames because the simulation runs ahead
         self.backlog_limit_bytes = int(MAX_BACKLOG_BYTES * max(1.0, self.speed))
         self.faults = faults
+        self.round_rate = bool(round_rate)
         self.supply = SimSupply(polarity, max_V)
         self.stats = SimStats()
         self.voltage_log: list[tuple[float, float]] = [(0.0, 0.0)]  # (device time s, motor V) changes
@@ -404,6 +409,8 @@ class SimRig:
                 rate = float(text[5:])
             except ValueError:
                 return encode_reply("ERR bad number")
+            if self.round_rate and rate > 0:
+                rate = self.tick_hz / max(1, round(self.tick_hz / rate))
             if not 0 < rate <= link_budget_hz(self.baud):
                 return encode_reply(f"ERR rate out of range (0, {link_budget_hz(self.baud):.0f}] Hz at {self.baud} baud")
             self._set_rate(rate)
