@@ -14,6 +14,7 @@ reports an error; its subclass ``Disconnected`` when the port goes away.
 """
 from __future__ import annotations
 
+import math
 import queue
 import re
 import threading
@@ -75,7 +76,8 @@ class EncoderInfo:
     version: tuple[int, int]
     counts_per_rev: tuple[int, int]  # theta, phi
     tick_hz: int
-    rate_hz: float
+    rate_hz: float  # what RATE? answered: the rate the device samples at
+    warnings: tuple[str, ...] = ()  # one line each, e.g. the device rounded the rate
 
 
 class EncoderDevice:
@@ -127,15 +129,23 @@ class EncoderDevice:
             version, identity = self._handshake()
             theta_cpr, phi_cpr = (int(v) for v in self.query("RES?").split(","))
             tick_hz = int(self.query("TICK?"))
-            self.query(f"RATE {self.cfg.rate_hz:.9g}")
-            rate_hz = float(self.query("RATE?"))
+            sent = f"{self.cfg.rate_hz:.9g}"
+            self.query(f"RATE {sent}")
+            reply = self.query("RATE?")
+            rate_hz = float(reply)
+            if tick_hz <= 0 or not (math.isfinite(rate_hz) and rate_hz > 0):
+                raise ValueError(f"TICK? {tick_hz}, RATE? {reply!r} (both must be > 0)")
         except ValueError as exc:
             self.close()
             raise DeviceError(f"unexpected answer from the encoder device: {exc}", path=self.cfg.port) from None
         except BaseException:
             self.close()
             raise
-        self.info = EncoderInfo(identity, version, (theta_cpr, phi_cpr), tick_hz, rate_hz)
+        warnings = ()
+        if rate_hz != float(sent):  # the device rounded it: its rate is the truth (docs/protocol.md, 1.5)
+            warnings = (f"the encoder device runs at {rate_hz:.9g} Hz, not the {sent} Hz requested "
+                        f"(encoder.rate_hz): its {rate_hz:.9g} Hz is used",)
+        self.info = EncoderInfo(identity, version, (theta_cpr, phi_cpr), tick_hz, rate_hz, warnings)
         for name, axis, cpr in (("theta", self.cfg.theta, theta_cpr), ("phi", self.cfg.phi, phi_cpr)):
             if axis.counts_per_rev != cpr:
                 self.close()
