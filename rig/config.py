@@ -1,4 +1,4 @@
-"""The rig configuration (template: ``rig/rig.toml``): ports, encoders, supply limits, run safety.
+"""The rig configuration (template: ``rig/rig.toml``): ports or VISA address, encoders, supply limits, run safety.
 
 One frozen dataclass per TOML table. ``load_rig_config`` checks every key (type,
 range, unknown keys, the link budget of the encoder's baud rate, limits that fit the
@@ -19,6 +19,7 @@ from model.files import FINITE, NON_NEGATIVE, POSITIVE, Table, parse_toml, read_
 from rig.protocol import link_budget_hz
 
 POLARITIES = ("bipolar", "positive", "negative")
+NON_EMPTY = (lambda v: v.strip() != "", "must not be empty")
 
 
 @dataclass(frozen=True)
@@ -73,21 +74,44 @@ class EncoderConfig:
     source: str | None = None  # the TOML file it came from, for error messages
 
 
+VISA_TERMINATIONS = ("\n", "\r\n", "\r")
+
+
 @dataclass(frozen=True)
 class SupplyConfig:
-    """The voltage generator: port, link, polarity and limits on the motor voltage u.
+    """The voltage generator: its link, polarity and limits on the motor voltage u.
 
     u is the motor voltage in the paper's sign convention (docs/protocol.md, 2.3).
+    The link is exactly one of ``port`` (a serial port through pyserial: a path or a
+    pyserial URL) and ``visa_address`` (a VISA resource through pyvisa, e.g.
+    ``TCPIP::192.168.1.5::INSTR``, opened with ``visa_backend``). ``baud`` applies to
+    the serial port and to a VISA serial (ASRL) resource.
     """
 
-    port: str
+    port: str | None
     u_min_V: float
     u_max_V: float
     slew_V_per_s: float
     polarity: str = "bipolar"
     baud: int = 9600  # bit/s
     reply_timeout_s: float = 1.0  # s
+    visa_address: str | None = None
+    visa_backend: str = "@py"  # pyvisa's backend: "@py" is pyvisa-py, "@ivi" a vendor's VISA library
+    visa_read_termination: str = "\n"
+    visa_write_termination: str = "\n"
     source: str | None = None
+
+    def __post_init__(self):
+        # Also for configs built in code: a config naming both links (e.g. a VISA config
+        # whose port was replaced by a simulated one) must not drive the VISA supply.
+        reason = link_problem(self.port, self.visa_address)
+        if reason is not None:
+            raise RigError(reason[1], path=self.source, field=f"supply.{reason[0]}")
+
+    @property
+    def address(self) -> str:
+        """Where the supply is: the VISA address or the serial port (for messages)."""
+        return self.visa_address if self.visa_address is not None else self.port
 
     def setpoint_V(self, u_V: float) -> float:
         """The supply setpoint (V) that gives motor voltage ``u_V``; RigError if not allowed."""
@@ -148,11 +172,28 @@ class RigConfig:
             ("encoder", {k: getattr(e, k) for k in ("port", "baud", "rate_hz", "hello_timeout_s", "reply_timeout_s")}),
             ("encoder.theta", asdict(e.theta)),
             ("encoder.phi", asdict(e.phi)),
-            ("supply", {k: getattr(s, k) for k in ("port", "baud", "polarity", "u_min_V", "u_max_V", "slew_V_per_s",
-                                                   "reply_timeout_s")}),
+            ("supply", {k: getattr(s, k) for k in _link_keys(s) + ("baud", "polarity", "u_min_V", "u_max_V",
+                                                                    "slew_V_per_s", "reply_timeout_s")}),
             ("acquisition", asdict(a)),
         ]
         return toml_tables(tables)
+
+
+def link_problem(port, visa_address) -> tuple[str, str] | None:
+    """(key, reason) if not exactly one of ``port`` and ``visa_address`` is set, else None."""
+    if port is None and visa_address is None:
+        return "port", "missing: set port (a serial port) or visa_address (a VISA resource)"
+    if port is not None and visa_address is not None:
+        return "visa_address", f"set port or visa_address, not both (port = {port!r})"
+    return None
+
+
+_VISA_KEYS = ("visa_address", "visa_backend", "visa_read_termination", "visa_write_termination")
+
+
+def _link_keys(s: SupplyConfig) -> tuple[str, ...]:
+    """The keys of the supply's link, as written to TOML (TOML has no null)."""
+    return _VISA_KEYS if s.visa_address is not None else ("port",)
 
 
 def toml_value(value) -> str:
@@ -238,7 +279,17 @@ def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
         source=path,
     )
 
-    s = root.table("supply", ("port", "baud", "polarity", "u_min_V", "u_max_V", "slew_V_per_s", "reply_timeout_s"))
+    s = root.table("supply", ("port", "baud", "polarity", "u_min_V", "u_max_V", "slew_V_per_s", "reply_timeout_s")
+                   + _VISA_KEYS)
+    port = s.get("port", str, None, check=NON_EMPTY)
+    visa_address = s.get("visa_address", str, None, check=NON_EMPTY)
+    if (problem := link_problem(port, visa_address)) is not None:
+        raise s.error(*problem)
+    if port is not None:
+        for key in _VISA_KEYS[1:]:
+            if key in s:
+                raise s.error(key, "applies only with visa_address (this supply is on port)")
+    terminations = (lambda v: v in VISA_TERMINATIONS, f"must be one of {VISA_TERMINATIONS}")
     polarity = s.get("polarity", str, "bipolar", check=(lambda v: v in POLARITIES, f"must be one of {POLARITIES}"))
     u_min = s.get("u_min_V", float, check=FINITE)
     u_max = s.get("u_max_V", float, check=FINITE)
@@ -251,13 +302,17 @@ def rig_config_from_mapping(data: dict, path: str | None = None) -> RigConfig:
     if not u_min <= 0 <= u_max:
         raise s.error("u_min_V" if u_min > 0 else "u_max_V", "the limits must include 0 V, the safe state")
     supply = SupplyConfig(
-        port=s.get("port", str),
+        port=port,
         baud=s.get("baud", int, 9600, check=POSITIVE),
         polarity=polarity,
         u_min_V=u_min,
         u_max_V=u_max,
         slew_V_per_s=s.get("slew_V_per_s", float, check=POSITIVE),
         reply_timeout_s=s.get("reply_timeout_s", float, 1.0, check=POSITIVE),
+        visa_address=visa_address,
+        visa_backend=s.get("visa_backend", str, "@py", check=NON_EMPTY),
+        visa_read_termination=s.get("visa_read_termination", str, "\n", check=terminations),
+        visa_write_termination=s.get("visa_write_termination", str, "\n", check=terminations),
         source=path,
     )
 

@@ -6,7 +6,9 @@ chunks on a reader thread and parses them there (rig.protocol.FrameParser), hand
 ``Chunk`` objects (the raw bytes and their frames) to the caller through a queue.
 
 ``Supply`` speaks the SCPI subset of Sect. 2 and refuses a voltage outside the
-configured limits before anything is sent.
+configured limits before anything is sent. Its lines go over a serial port
+(``SerialLine``, pyserial, the default) or a VISA resource (``VisaLine``, pyvisa,
+imported only when ``supply.visa_address`` is configured).
 
 Both take their settings from rig.config. Errors: ``DeviceError`` (a RigError, so the
 CLI shows it as one red line) for a device that does not answer, answers wrongly or
@@ -19,6 +21,7 @@ import queue
 import re
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import serial
@@ -328,44 +331,177 @@ class EncoderDevice:
             self._replies.put(msg)
 
 
+# ------------------------------------------------------------------ the supply's link
+
+class SerialLine:
+    """Lines of ASCII text over a serial port (pyserial): the supply's default link."""
+
+    READ_POLL_S = 0.05  # the port's read timeout, s; a line is awaited in a loop to a deadline
+
+    def __init__(self, port: str, baud: int):
+        self.address = port
+        self.hint = f"is it the right port, and is the baud rate {baud}?"
+        self._ser = open_port(port, baud, self.READ_POLL_S)
+
+    def write_line(self, text: str) -> None:
+        """Send ``text`` and LF."""
+        try:
+            self._ser.write(text.encode("ascii") + b"\n")
+        except (serial.SerialException, OSError) as exc:
+            raise Disconnected(f"write failed: {exc}", path=self.address) from None
+
+    def read_line(self, timeout_s: float) -> str | None:
+        """One line without its terminator, or None if none came within ``timeout_s`` (s)."""
+        deadline = time.monotonic() + timeout_s
+        buf = bytearray()
+        while not buf.endswith(b"\n"):
+            if time.monotonic() > deadline:
+                return None
+            try:
+                buf += self._ser.read_until(b"\n")
+            except (serial.SerialException, OSError) as exc:
+                raise Disconnected(f"read failed: {exc}", path=self.address) from None
+        return buf.decode("ascii", errors="replace").strip()
+
+    def close(self) -> None:
+        try:
+            self._ser.close()
+        except (OSError, serial.SerialException):
+            pass
+
+
+class VisaLine:
+    """Lines of ASCII text over a VISA resource (pyvisa): USB-TMC, LAN, GPIB or serial (ASRL).
+
+    pyvisa is imported here, so only a config with ``visa_address`` needs it. Whatever
+    pyvisa or its backend raises becomes a DeviceError naming the address, in
+    ``_errors`` alone (Disconnected when the link is lost).
+    """
+
+    def __init__(self, cfg: SupplyConfig):
+        self.address = cfg.visa_address
+        self.hint = f"is it the right address, and is backend {cfg.visa_backend!r} the one for it?"
+        self._rm = self._res = None
+        try:
+            import pyvisa
+        except ImportError:
+            raise DeviceError("pyvisa is not installed: pip install 'pendulum-rig[visa]'", path=self.address) from None
+        self._pyvisa = pyvisa
+        self._timeout_s = cfg.reply_timeout_s
+        try:
+            with self._errors(f"cannot load the VISA backend {cfg.visa_backend!r}"):
+                self._rm = pyvisa.ResourceManager(cfg.visa_backend)
+            with self._errors("cannot open the VISA resource"):
+                # open first, set the attributes after: given with the open, a name pyvisa
+                # cannot parse is reported as an attribute error of a generic Resource
+                ms = round(1000 * cfg.reply_timeout_s)
+                self._res = self._rm.open_resource(self.address, open_timeout=ms)
+                if not isinstance(self._res, pyvisa.resources.MessageBasedResource):
+                    raise DeviceError("not a message-based VISA resource (an INSTR or SOCKET address is)",
+                                      path=self.address)
+                self._res.read_termination = cfg.visa_read_termination
+                self._res.write_termination = cfg.visa_write_termination
+                self._res.timeout = ms
+                if self._res.interface_type == pyvisa.constants.InterfaceType.asrl:
+                    self._res.baud_rate = cfg.baud  # a serial port behind VISA still has a baud rate
+        except BaseException:
+            self.close()
+            raise
+
+    def write_line(self, text: str) -> None:
+        """Send ``text`` and the write termination."""
+        with self._errors(f"cannot send {text!r}", io=True):
+            self._res.write(text)
+
+    def read_line(self, timeout_s: float) -> str | None:
+        """One line without its terminator, or None if none came within ``timeout_s`` (s)."""
+        with self._errors("cannot read a reply", io=True):
+            if timeout_s != self._timeout_s:
+                self._res.timeout, self._timeout_s = round(1000 * timeout_s), timeout_s
+            try:
+                raw = self._res.read_raw()
+            except self._pyvisa.errors.VisaIOError as exc:
+                if exc.error_code == self._pyvisa.constants.StatusCode.error_timeout:
+                    return None
+                raise
+        return raw.decode("ascii", errors="replace").strip()
+
+    def close(self) -> None:
+        for thing in (self._res, self._rm):  # closing the manager ends its VISA session
+            if thing is not None:
+                try:
+                    thing.close()
+                except Exception:  # a backend that fails to close leaves nothing for us to undo
+                    pass
+        self._res = self._rm = None
+
+    @contextmanager
+    def _errors(self, what: str, *, io: bool = False):
+        """Turn pyvisa's and its backend's exceptions into one-line DeviceErrors: '<what>: <reason>'.
+
+        io: an exchange on an open resource, where a failing link (EIO from the port
+        behind pyvisa-py, a lost connection) is Disconnected, as on the serial line.
+        """
+        errors, codes = self._pyvisa.errors, self._pyvisa.constants.StatusCode
+        try:
+            yield
+        except errors.VisaIOError as exc:
+            lost = io and exc.error_code in (codes.error_connection_lost, codes.error_io)
+            raise (Disconnected if lost else DeviceError)(
+                f"{what}: {_one_line(exc.description)} ({exc.abbreviation})", path=self.address) from None
+        except (errors.Error, OSError, ValueError, ImportError) as exc:
+            # pyvisa-py passes on OSError (refused, no such port, EIO), ValueError (a
+            # missing backend package, a resource type it cannot open), ImportError
+            reason = _one_line(str(exc)) or type(exc).__name__
+            raise (Disconnected if io and isinstance(exc, OSError) else DeviceError)(
+                f"{what}: {reason}", path=self.address) from None
+
+
+def _one_line(text: str) -> str:
+    """A backend's possibly multi-line message as one line (and without a dangling colon)."""
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip()).rstrip(" :;")
+
+
+def open_line(cfg: SupplyConfig) -> SerialLine | VisaLine:
+    """The supply's link as configured: VISA if ``visa_address`` is set, else the serial port."""
+    return VisaLine(cfg) if cfg.visa_address is not None else SerialLine(cfg.port, cfg.baud)
+
+
 # ------------------------------------------------------------------ the supply
 
 _ERROR_RE = re.compile(r'^\s*([+-]?\d+)\s*,\s*"?(.*?)"?\s*$')
 
 
 class Supply:
-    """The programmable voltage generator over RS-232 (docs/protocol.md, Sect. 2).
+    """The programmable voltage generator over RS-232 or VISA (docs/protocol.md, Sect. 2).
 
     Voltages are the motor voltage u in V (the paper's sign convention); the
     polarity setting of the config turns them into setpoints. Every setting is
     followed by a check of the error queue. Use as a context manager or open()/close().
+    The line to the supply is ``open_line(cfg)``: a serial port or a VISA resource.
     """
-
-    READ_POLL_S = 0.05  # the port's read timeout; replies are awaited in a loop to a deadline
 
     def __init__(self, cfg: SupplyConfig):
         self.cfg = cfg
         self.identity: str | None = None
         self.u_V: float | None = None  # the last motor voltage commanded, V
-        self._ser: serial.SerialBase | None = None
+        self._line: SerialLine | VisaLine | None = None
 
     def open(self) -> str:
-        """Open the port and wait, up to the reply deadline, for the supply's identity."""
-        self._ser = open_port(self.cfg.port, self.cfg.baud, self.READ_POLL_S)
+        """Open the link and wait, up to the reply deadline, for the supply's identity."""
+        self._line = open_line(self.cfg)
         try:
             self.identity = self.ask("*IDN?")
         except DeviceError as exc:
+            hint = self._line.hint
             self.close()
-            raise DeviceError(f"{exc.reason} (is it the right port, and is the baud rate {self.cfg.baud}?)", path=self.cfg.port) from None
+            raise DeviceError(f"{exc.reason} ({hint})", path=self.cfg.address) from None
         return self.identity
 
     def close(self) -> None:
-        if self._ser is not None:
-            try:
-                self._ser.close()
-            except (OSError, serial.SerialException):
-                pass
-            self._ser = None
+        if self._line is not None:
+            self._line.close()
+            self._line = None
 
     def __enter__(self) -> Supply:
         self.open()
@@ -381,7 +517,7 @@ class Supply:
         self._write(command)
         line = self._read_line(self.cfg.reply_timeout_s)
         if line is None:
-            raise DeviceError(f"no reply to {command!r} within {self.cfg.reply_timeout_s:g} s", path=self.cfg.port)
+            raise DeviceError(f"no reply to {command!r} within {self.cfg.reply_timeout_s:g} s", path=self.cfg.address)
         return line
 
     def read_errors(self) -> list[tuple[int, str]]:
@@ -391,18 +527,18 @@ class Supply:
             reply = self.ask("SYST:ERR?")
             m = _ERROR_RE.match(reply)
             if m is None:
-                raise DeviceError(f"unexpected answer to SYST:ERR?: {reply!r}", path=self.cfg.port)
+                raise DeviceError(f"unexpected answer to SYST:ERR?: {reply!r}", path=self.cfg.address)
             if int(m.group(1)) == 0:
                 return errors
             errors.append((int(m.group(1)), m.group(2)))
-        raise DeviceError("the error queue does not empty", path=self.cfg.port)
+        raise DeviceError("the error queue does not empty", path=self.cfg.address)
 
     def check_errors(self) -> None:
         """Raise SupplyError if the error queue holds anything."""
         errors = self.read_errors()
         if errors:
             text = "; ".join(f"{c}, {m}" for c, m in errors)
-            raise SupplyError(f"the supply reports: {text}", errors, path=self.cfg.port)
+            raise SupplyError(f"the supply reports: {text}", errors, path=self.cfg.address)
 
     def set_voltage(self, u_V: float) -> None:
         """Command motor voltage ``u_V`` (V) now; RigError before sending if out of limits."""
@@ -417,7 +553,7 @@ class Supply:
         try:
             return self.cfg.motor_voltage_V(float(reply))
         except ValueError:
-            raise DeviceError(f"unexpected answer to VOLT?: {reply!r}", path=self.cfg.port) from None
+            raise DeviceError(f"unexpected answer to VOLT?: {reply!r}", path=self.cfg.address) from None
 
     def set_output(self, on: bool) -> None:
         """Switch the output on or off."""
@@ -428,7 +564,7 @@ class Supply:
         """Whether the output is on (OUTP?)."""
         reply = self.ask("OUTP?").upper()
         if reply not in ("0", "1", "ON", "OFF"):
-            raise DeviceError(f"unexpected answer to OUTP?: {reply!r}", path=self.cfg.port)
+            raise DeviceError(f"unexpected answer to OUTP?: {reply!r}", path=self.cfg.address)
         return reply in ("1", "ON")
 
     def ramp_to(self, u_V: float, *, dt_s: float = 0.02, clock=time.monotonic, sleep=time.sleep) -> None:
@@ -464,20 +600,8 @@ class Supply:
     # ------------------------------------------------------------ internals
 
     def _write(self, command: str) -> None:
-        try:
-            self._ser.write(command.encode("ascii") + b"\n")
-        except (serial.SerialException, OSError) as exc:
-            raise Disconnected(f"write failed: {exc}", path=self.cfg.port) from None
+        self._line.write_line(command)
 
     def _read_line(self, timeout_s: float) -> str | None:
         """One reply line without its terminator, or None if none came within ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        buf = bytearray()
-        while not buf.endswith(b"\n"):
-            if time.monotonic() > deadline:
-                return None
-            try:
-                buf += self._ser.read_until(b"\n")
-            except (serial.SerialException, OSError) as exc:
-                raise Disconnected(f"read failed: {exc}", path=self.cfg.port) from None
-        return buf.decode("ascii", errors="replace").strip()
+        return self._line.read_line(timeout_s)
