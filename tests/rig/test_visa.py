@@ -195,3 +195,13 @@ def test_an_acquisition_with_the_supply_over_visa(tmp_path):
     changes = rec.voltage_V[np.r_[0, np.flatnonzero(np.diff(rec.voltage_V)) + 1]]
     assert list(changes) == sent[:len(changes)]  # the setpoints as the supply received them over VISA
     assert rig_config_from_toml(rec.meta.config).supply.visa_address == asrl(sim.supply_path)
+
+
+def test_the_simulated_rig_takes_the_place_of_a_supply_configured_over_visa(tmp_path):
+    from rig.acquire import simulated_rig
+
+    cfg = replace(BASE, supply=replace(BASE.supply, port=None, visa_address="TCPIP::192.168.1.5::INSTR"))
+    with simulated_rig(cfg) as (sim, sim_cfg):
+        assert (sim_cfg.supply.port, sim_cfg.supply.visa_address) == (sim.supply_path, None)
+        with Supply(sim_cfg.supply) as sup:
+            assert "Supply-sim" in sup.identity
