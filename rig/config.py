@@ -26,7 +26,8 @@ NON_EMPTY = (lambda v: v.strip() != "", "must not be empty")
 class EncoderAxis:
     """One encoder: counts per revolution, sign and zero (docs/protocol.md, Sect. 1.4).
 
-    angle = direction * 2 pi * counts / counts_per_rev - zero_offset_rad, in rad.
+    angle = direction * 2 pi * (counts + 1/2) / counts_per_rev - zero_offset_rad, in rad (the
+    middle of the count).
     zero_offset_rad is the reading (after the direction) at the model's zero: for phi
     the pendulum hanging down at rest, for theta the crank angle 0 of Fig. 1c.
     """

@@ -551,9 +551,12 @@ class Supply:
         """The motor voltage (V) the supply's setpoint gives (read back with VOLT?)."""
         reply = self.ask("VOLT?")
         try:
-            return self.cfg.motor_voltage_V(float(reply))
+            value = float(reply)
         except ValueError:
-            raise DeviceError(f"unexpected answer to VOLT?: {reply!r}", path=self.cfg.address) from None
+            value = math.nan
+        if not math.isfinite(value):  # nan or inf is no setpoint: never taken for a confirmation of 0 V
+            raise DeviceError(f"unexpected answer to VOLT?: {reply!r}", path=self.cfg.address)
+        return self.cfg.motor_voltage_V(value)
 
     def set_output(self, on: bool) -> None:
         """Switch the output on or off."""

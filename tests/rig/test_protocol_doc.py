@@ -240,7 +240,7 @@ def test_volt_replies_the_host_reads(reply, value):
         peer.check()
 
 
-@pytest.mark.parametrize("reply", ["-9.000V", "-9,000", "VOLT -9.000"])
+@pytest.mark.parametrize("reply", ["-9.000V", "-9,000", "VOLT -9.000", "nan", "inf"])
 def test_volt_replies_the_host_refuses(reply):
     with ScriptedPeer([IDN, ("VOLT?", reply)]) as peer:
         with _supply(peer.path) as sup, pytest.raises(DeviceError, match="unexpected answer to VOLT"):
