@@ -10,7 +10,7 @@ from model.lazy import lazy_exports
 
 _WHERE = {
     "recording": ("Recording", "RecordingMeta", "InitialConditions", "EncoderResolution", "AcquisitionStats",
-                  "RecordingWriter", "read_recording", "write_recording", "import_csv", "export_csv"),
+                  "RunNotes", "RecordingWriter", "read_recording", "write_recording", "import_csv", "export_csv"),
     "simulation": ("simulate_recording", "recording_from_simulation", "quantise", "reading"),
     "signals": ("AngleSeries", "angle_series", "uniform_grid", "filter_speed", "filter_coefficients"),
     "noise": ("detect_step", "white_noise_sigma", "hf_power"),

@@ -11,6 +11,10 @@ unwrapped, the commanded voltage in V), optional raw encoder counts, and a
 - :func:`import_csv` / :func:`export_csv`: the columns ``time_s,theta_rad,phi_rad,voltage_V``.
 - :meth:`Recording.to_pandas`: the samples as a DataFrame indexed by ``time_s``.
 
+Every dataset carries its unit (attribute ``units``), and ``/entry/data`` is a
+NeXus NXdata view of hard links to the series, so that HDF5 viewers (h5web,
+silx) open a run on a plot of phi over time; the reader ignores it.
+
 Every writer writes to a temporary file in the target's directory and renames
 it when complete (``model.files``), and refuses to overwrite an existing file
 unless ``force``.
@@ -20,7 +24,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
+import io
 import math
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -32,13 +39,18 @@ from model.errors import RigError
 from model.files import atomic_path, publish, read_toml, refuse_existing
 
 FORMAT = "pendulum-rig recording"
-FORMAT_VERSION = "1.0"
+FORMAT_VERSION = "1.1"  # 1.1: units, the NeXus view, run notes, import source
 SOURCES = ("hardware", "simulated", "replay", "import")
 STATUSES = ("complete", "interrupted", "disconnected", "error")
 CSV_COLUMNS = ("time_s", "theta_rad", "phi_rad", "voltage_V")
 SERIES = CSV_COLUMNS  # the float64 series, in file order
 COUNTS = ("theta_counts", "phi_counts")  # the optional int64 series
 PARTIAL_SUFFIX = ".partial"
+UNITS = {"time_s": "s", "theta_rad": "rad", "phi_rad": "rad", "voltage_V": "V", "theta_counts": "counts",
+         "phi_counts": "counts", "n_samples": "samples", "acquisition_stats": "frames"}
+"""The ``units`` attribute of every dataset a writer creates."""
+NEXUS_ENTRY = "entry"  # the NXentry group; its NXdata is NEXUS_ENTRY/data
+NEXUS_SIGNAL = "phi_rad"  # what a viewer plots first: the pendulum angle over time
 
 # SWMR needs the v110 file format; the low bound keeps files readable by HDF5 >= 1.10.
 _LIBVER = ("v110", "latest")
@@ -143,12 +155,42 @@ class AcquisitionStats:
 
 
 @dataclass(frozen=True)
+class RunNotes:
+    """Who recorded a run, on what and why: free text given by the user, "" (or no tags) for none.
+
+    operator: who ran it; sample: what was on the rig (a pendulum, a build);
+    note: why, or anything worth knowing; tags: words to find the run by.
+    """
+
+    operator: str = ""
+    sample: str = ""
+    note: str = ""
+    tags: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        for name in ("operator", "sample", "note"):
+            _require(isinstance(getattr(self, name), str), "must be text", name)
+        tags = self.tags
+        _require(isinstance(tags, (tuple, list)), f"must be a sequence of text, got {tags!r}", "tags")
+        for tag in tags:
+            _require(isinstance(tag, str) and tag.strip() != "", f"each tag must be non-empty text, got {tag!r}",
+                     "tags")
+        object.__setattr__(self, "tags", tuple(tags))
+
+
+_SHA256_HEX = re.compile(r"[0-9a-f]{64}")
+
+
+@dataclass(frozen=True)
 class RecordingMeta:
     """Everything about a recording except its samples.
 
     The text fields (voltage_profile as TOML or JSON, params as TOML, config,
     devices) are opaque here; "" means none. initial, encoder and stats are
     None when they do not apply (stats only exist for acquired runs).
+    operator, sample, note, tags: the run's notes (:class:`RunNotes`).
+    import_source, import_sha256: the file name of an imported CSV file and the
+    SHA-256 of its bytes (lower-case hex); "" for a run that was not imported.
     """
 
     source: str  # one of SOURCES
@@ -161,6 +203,12 @@ class RecordingMeta:
     config: str = ""
     devices: str = ""
     stats: AcquisitionStats | None = None
+    operator: str = ""
+    sample: str = ""
+    note: str = ""
+    tags: tuple[str, ...] = ()
+    import_source: str = ""
+    import_sha256: str = ""
     software_version: str = field(default_factory=software_version)
     library_versions: str = field(default_factory=library_versions)  # "" in files written before it was recorded
     created_utc: str = field(default_factory=utc_now)
@@ -173,8 +221,12 @@ class RecordingMeta:
         _require(_is_real(rate) and math.isfinite(rate) and rate > 0,
                  f"must be a positive number of Hz, got {rate!r}", "sample_rate_hz")
         object.__setattr__(self, "sample_rate_hz", float(rate))
-        for name in ("voltage_profile", "params", "config", "devices", "software_version", "library_versions"):
+        for name in ("voltage_profile", "params", "config", "devices", "software_version", "library_versions",
+                     "import_source", "import_sha256"):
             _require(isinstance(getattr(self, name), str), "must be text", name)
+        object.__setattr__(self, "tags", RunNotes(self.operator, self.sample, self.note, self.tags).tags)
+        _require(self.import_sha256 == "" or _SHA256_HEX.fullmatch(self.import_sha256) is not None,
+                 f"must be 64 lower-case hex digits or empty, got {self.import_sha256!r}", "import_sha256")
         for name, kind in (("initial", InitialConditions), ("encoder", EncoderResolution),
                            ("stats", AcquisitionStats)):
             value = getattr(self, name)
@@ -184,6 +236,16 @@ class RecordingMeta:
         except (TypeError, ValueError):
             raise RigError(f"must be an ISO 8601 time, got {self.created_utc!r}", field="created_utc") from None
         _format_major(self.format_version)
+
+    @property
+    def notes(self) -> RunNotes:
+        """Who, what and why, as given when the run was made."""
+        return RunNotes(self.operator, self.sample, self.note, self.tags)
+
+    def with_notes(self, notes: RunNotes) -> RecordingMeta:
+        """The same metadata with the run's notes replaced by notes."""
+        _require(isinstance(notes, RunNotes), "must be a RunNotes", "notes")
+        return dataclasses.replace(self, **{f.name: getattr(notes, f.name) for f in dataclasses.fields(notes)})
 
 
 # ----------------------------------------------------------------------------- the recording
@@ -308,8 +370,10 @@ def _with_path(exc: RigError, path) -> RigError:
 # Root attributes hold the metadata, root datasets the series; see docs/format.md.
 
 _TEXT_ATTRS = ("source", "status", "voltage_profile", "params", "config", "devices",
-               "software_version", "library_versions", "created_utc", "format_version")
-_OPTIONAL_TEXT_ATTRS = ("library_versions",)  # added within format 1.0: absent from older files
+               "software_version", "library_versions", "created_utc", "format_version",
+               "operator", "sample", "note", "import_source", "import_sha256")
+# absent from older files, read as "": library_versions (added within 1.0), the rest (added in 1.1)
+_OPTIONAL_TEXT_ATTRS = ("library_versions", "operator", "sample", "note", "import_source", "import_sha256")
 _INITIAL_ATTRS = {"theta_rad": "initial_theta_rad", "phi_rad": "initial_phi_rad",
                   "theta_dot_rad_s": "initial_theta_dot_rad_s", "phi_dot_rad_s": "initial_phi_dot_rad_s"}
 _ENCODER_ATTRS = {"theta_counts_per_rev": "theta_counts_per_rev", "phi_counts_per_rev": "phi_counts_per_rev"}
@@ -320,11 +384,42 @@ def _write_attrs(f: h5py.File, meta: RecordingMeta) -> None:
     for name in _TEXT_ATTRS:
         f.attrs[name] = getattr(meta, name)
     f.attrs["sample_rate_hz"] = np.float64(meta.sample_rate_hz)
+    # an array of strings, so that a tag may hold any character (a comma too); may be empty
+    f.attrs["tags"] = np.array(meta.tags, dtype=h5py.string_dtype())
     for group, names, dtype in ((meta.initial, _INITIAL_ATTRS, np.float64),
                                 (meta.encoder, _ENCODER_ATTRS, np.int64)):
         if group is not None:
             for name, attr in names.items():
                 f.attrs[attr] = dtype(getattr(group, name))
+
+
+def _write_view(f: h5py.File) -> None:
+    """The units of every dataset, and the NeXus view: /entry (NXentry) with /entry/data (NXdata).
+
+    The NXdata holds hard links to the root's series, no copies: the same
+    datasets under a second name, so they grow with them while a run is
+    appended. Called after the datasets exist and, for a live file, before SWMR
+    mode (which forbids creating groups, links and attributes).
+    """
+    for name, obj in f.items():
+        obj.attrs["units"] = UNITS[name]  # a KeyError here: a new dataset needs its unit in UNITS
+    entry = f.create_group(NEXUS_ENTRY)
+    entry.attrs["NX_class"] = "NXentry"
+    entry.attrs["default"] = "data"
+    data = entry.create_group("data")
+    data.attrs["NX_class"] = "NXdata"
+    for name in SERIES + COUNTS:
+        if name in f:
+            data[name] = f[name]  # assigning an object makes a hard link
+            f[name].attrs["target"] = f"/{name}"  # NeXus: a linked dataset names its original's path
+    data.attrs["signal"] = NEXUS_SIGNAL
+    # the other series in rad and V; the raw counts are linked but not plotted, their
+    # scale (thousands per revolution) would flatten the angles beside them
+    data.attrs["auxiliary_signals"] = np.array([name for name in SERIES[1:] if name != NEXUS_SIGNAL],
+                                               dtype=h5py.string_dtype())
+    data.attrs["axes"] = "time_s"
+    data.attrs["time_s_indices"] = np.int64(0)
+    f.attrs["default"] = NEXUS_ENTRY
 
 
 def _stats_record(stats: AcquisitionStats) -> np.ndarray:
@@ -339,9 +434,11 @@ def _read_meta(f: h5py.File) -> RecordingMeta:
     _format_major(_attr(attrs, "format_version", str))
     text = {name: _attr(attrs, name, str) for name in _TEXT_ATTRS
             if name in attrs or name not in _OPTIONAL_TEXT_ATTRS}
-    text.setdefault("library_versions", "")
+    for name in _OPTIONAL_TEXT_ATTRS:
+        text.setdefault(name, "")
     return RecordingMeta(
         sample_rate_hz=_attr(attrs, "sample_rate_hz", float),
+        tags=_read_tags(attrs),
         initial=_attr_group(attrs, _INITIAL_ATTRS, float, InitialConditions),
         encoder=_attr_group(attrs, _ENCODER_ATTRS, int, EncoderResolution),
         stats=_read_stats(f),
@@ -358,6 +455,16 @@ def _attr(attrs, name: str, kind: type):
     ok = _is_int(value) if kind is int else _is_real(value)
     _require(ok, f"must be a {'integer' if kind is int else 'number'}, found {value!r}", name)
     return kind(value)
+
+
+def _read_tags(attrs) -> tuple[str, ...]:
+    """The tags: a 1-D array of text, absent (no tags) from files before format 1.1."""
+    if "tags" not in attrs:
+        return ()
+    value = attrs["tags"]
+    ok = isinstance(value, np.ndarray) and value.ndim == 1 and all(isinstance(tag, str) for tag in value)
+    _require(ok, f"must be a one-dimensional array of text, found {value!r}", "tags")
+    return tuple(value)
 
 
 def _attr_group(attrs, names: dict, kind: type, cls):
@@ -488,6 +595,7 @@ def write_recording(path, rec: Recording, *, force: bool = False) -> Path:
         f.create_dataset("n_samples", data=np.int64(len(rec)))
         if rec.meta.stats is not None:
             f.create_dataset("acquisition_stats", data=_stats_record(rec.meta.stats))
+        _write_view(f)
     return Path(path)
 
 
@@ -547,6 +655,7 @@ class RecordingWriter:
                                       dtype=np.int64 if name in COUNTS else np.float64)
         self._file.create_dataset("n_samples", data=np.int64(0))
         self._file.create_dataset("acquisition_stats", data=_stats_record(self.meta.stats))
+        _write_view(self._file)  # now: a killed run's partial file has its units and view too
         # SWMR forbids creating objects and attributes from here on; it flushes the file.
         self._file.swmr_mode = True
 
@@ -641,29 +750,51 @@ class RecordingWriter:
 # ----------------------------------------------------------------------------- CSV
 
 
-def import_csv(csv_path, *, sample_rate_hz: float | None = None) -> Recording:
+def import_csv(csv_path, *, sample_rate_hz: float | None = None, run_notes: RunNotes | None = None) -> Recording:
     """Read a CSV file with the columns time_s,theta_rad,phi_rad,voltage_V (s, rad, rad, V).
 
     The column order is free; other columns are refused. sample_rate_hz
-    defaults to 1 / the median time step. Any bad value is a RigError naming
-    the file, the line and the reason.
+    defaults to 1 / the median time step; run_notes go into the metadata, and so
+    do the file's name and the SHA-256 of its bytes (import_source,
+    import_sha256). Any bad value is a RigError naming the file, the line and
+    the reason.
     """
     csv_path = Path(csv_path)
     if not csv_path.is_file():
         raise RigError("no such file", path=csv_path)
+    _require(run_notes is None or isinstance(run_notes, RunNotes), "must be a RunNotes", "run_notes")
     try:
-        return _read_csv(csv_path, sample_rate_hz)
+        return _read_csv(csv_path, sample_rate_hz, run_notes or RunNotes())
     except UnicodeDecodeError as exc:
         raise RigError(f"not a text file in UTF-8 (byte {exc.start}); a CSV file with the columns "
                        f"{','.join(CSV_COLUMNS)} is expected", path=csv_path) from None
 
 
-def _read_csv(csv_path: Path, sample_rate_hz: float | None) -> Recording:
+class _HashingReader(io.RawIOBase):
+    """A binary file read through a hash, so that the digest is of exactly the bytes parsed."""
+
+    def __init__(self, raw, digest):
+        self._raw, self._digest = raw, digest
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        n = self._raw.readinto(buffer)
+        self._digest.update(memoryview(buffer)[:n])
+        return n
+
+
+def _read_csv(csv_path: Path, sample_rate_hz: float | None, run_notes: RunNotes) -> Recording:
     def refuse(line: int, reason: str, column: str | None = None):
         raise RigError(f"line {line}: {reason}", path=csv_path, field=column)
 
     columns = {name: [] for name in CSV_COLUMNS}
-    with open(csv_path, newline="", encoding="utf-8-sig") as handle:
+    digest = hashlib.sha256()
+    # one pass over the bytes for both the digest and the values: reading the file twice
+    # could hash one version of it and import another
+    with open(csv_path, "rb") as raw, io.TextIOWrapper(io.BufferedReader(_HashingReader(raw, digest)),
+                                                       encoding="utf-8-sig", newline="") as handle:
         reader = csv.reader(handle)
         header = [name.strip() for name in next(reader, [])]
         if not header:
@@ -696,13 +827,15 @@ def _read_csv(csv_path: Path, sample_rate_hz: float | None) -> Recording:
             if not time > previous_time:
                 refuse(line, f"time does not increase: {time!r} s after {previous_time!r} s", "time_s")
             previous_time = time
+        handle.buffer.read()  # the csv reader stopped at the end, but the digest must cover every byte
     n = len(columns["time_s"])
     if n < 2:
         refuse(reader.line_num, f"{n} samples; at least 2 are needed to know the sampling rate")
     if sample_rate_hz is None:
         sample_rate_hz = 1.0 / float(np.median(np.diff(columns["time_s"])))
     meta = RecordingMeta(source="import", sample_rate_hz=sample_rate_hz,
-                         config=f'[import]\nfile = "{csv_path.name}"\n')
+                         config=f'[import]\nfile = "{csv_path.name}"\n', import_source=csv_path.name,
+                         import_sha256=digest.hexdigest()).with_notes(run_notes)
     try:
         return Recording(meta=meta, **columns)
     except RigError as exc:
