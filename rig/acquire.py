@@ -23,7 +23,7 @@ import threading
 import time
 from collections import deque
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -33,7 +33,7 @@ from model.errors import RigError
 from model.files import read_toml, refuse_existing, write_text
 from model.voltage import VoltageProfile
 from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
-                                RecordingMeta, RecordingWriter, library_versions, software_version, utc_now,
+                                RecordingMeta, RecordingWriter, RunNotes, library_versions, software_version, utc_now,
                                 write_recording)
 from rig.config import EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
 from rig.devices import DeviceError, Disconnected, EncoderDevice, EncoderInfo, Supply
@@ -192,7 +192,8 @@ def _meta(h: dict, status: str, first_ticks, initial, stats: AcquisitionStats, p
                          encoder=EncoderResolution(*h["counts_per_rev"]), params=h["params"], config=h["config"],
                          devices=_devices_toml(h, first_ticks), stats=stats,
                          software_version=h["software_version"],
-                         library_versions=h.get("library_versions", ""), created_utc=h["created_utc"])
+                         library_versions=h.get("library_versions", ""), created_utc=h["created_utc"],
+                         **asdict(RunNotes(**h.get("run_notes", {}))))  # raw logs before the notes lack them
 
 
 # ------------------------------------------------------------------ device time
@@ -367,7 +368,7 @@ def dry_run(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out=None
 
 
 def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, force: bool = False,
-            source: str = "hardware", params_toml: str = "", notes_toml: str = "",
+            source: str = "hardware", params_toml: str = "", notes_toml: str = "", run_notes: RunNotes | None = None,
             on_status: Callable[[RunStatus], None] | None = None,
             notify: Callable[[str], None] | None = None, restore_signals: bool = True,
             clock_ratio: float | None = None) -> AcquisitionResult:
@@ -375,7 +376,8 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
 
     profile: the voltage profile (V) from lead_in_s on; duration_s: its length (s).
     source: the recording's source; params_toml: its ``params`` ("" keeps a
-    simulated rig's parameters out); notes_toml: TOML tables added to its ``config``.
+    simulated rig's parameters out); notes_toml: TOML tables added to its ``config``;
+    run_notes: who, what and why (operator, sample, note, tags), kept in the raw log's header too.
     on_status: called with a RunStatus every 0.25 s; notify: called with a line of
     text when the run starts stopping and for a Ctrl-C during the shutdown.
     clock_ratio: device seconds per host second, by which commands are timed
@@ -403,6 +405,8 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
         "encoder_identity": enc.info.identity, "protocol_version": list(enc.info.version),
         "counts_per_rev": list(enc.info.counts_per_rev), "tick_hz": enc.info.tick_hz, "rate_hz": enc.info.rate_hz,
         "supply_identity": supply.identity, "initial_window_s": INITIAL_WINDOW_S,
+        # in the header, so that `rig recover` rebuilds them with the rest of the metadata
+        "run_notes": asdict(run_notes or RunNotes()),
     }
     try:
         rawlog = RawLogWriter(rawlog_path(out), header, force=force)

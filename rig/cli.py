@@ -36,6 +36,20 @@ def user_errors(func):
     return wrapper
 
 
+# Who, what and why of a run (acquire, simulate, import): recorded in its metadata, shown by `rig info`.
+OPERATOR_OPTION = typer.Option("", "--operator", help="Who made the run (recorded in it, shown by `rig info`).")
+SAMPLE_OPTION = typer.Option("", "--sample", help="What was on the rig or simulated: a pendulum, a build, a variant.")
+NOTE_OPTION = typer.Option("", "--note", help="Why the run was made, or anything worth knowing about it.")
+TAG_OPTION = typer.Option(None, "--tag", help="A word to find the run by; repeat for several tags.")
+
+
+def _run_notes(operator: str, sample: str, note: str, tags: list[str] | None):
+    """The RunNotes of --operator, --sample, --note and --tag (RigError for an empty tag)."""
+    from pipeline.data.recording import RunNotes
+
+    return RunNotes(operator, sample, note, tuple(tags or ()))
+
+
 @app.command("import")
 @user_errors
 def import_cmd(
@@ -46,6 +60,10 @@ def import_cmd(
         help="The encoders' resolution: one value for both, or THETA,PHI. Without it the step is found in the "
              "data (and said)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+    operator: str = OPERATOR_OPTION,
+    sample: str = SAMPLE_OPTION,
+    note: str = NOTE_OPTION,
+    tags: Optional[list[str]] = TAG_OPTION,
 ):
     """Import a CSV file (time_s,theta_rad,phi_rad,voltage_V) as an HDF5 recording."""
     import dataclasses
@@ -55,8 +73,9 @@ def import_cmd(
     from pipeline.data.recording import import_csv, write_recording
 
     encoder = _counts_option(counts_per_rev) if counts_per_rev is not None else None
+    notes = _run_notes(operator, sample, note, tags)
     refuse_existing(out, force)
-    rec = import_csv(csv_path)
+    rec = import_csv(csv_path, run_notes=notes)
     if encoder is not None:
         rec = dataclasses.replace(rec, meta=dataclasses.replace(rec.meta, encoder=encoder))
     write_recording(out, rec, force=force)
@@ -124,12 +143,19 @@ def simulate_cmd(
     rate: float = typer.Option(3124.0, "--rate", help="Sampling rate in Hz (the rig's: 3124)."),
     counts: int = typer.Option(0, "--counts", help="Quantise both angles to this many encoder counts/rev (0: exact)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+    operator: str = OPERATOR_OPTION,
+    sample: str = SAMPLE_OPTION,
+    note: str = NOTE_OPTION,
+    tags: Optional[list[str]] = TAG_OPTION,
 ):
     """Simulate the model and write the run as a recording."""
+    import dataclasses
+
     from model.voltage import load_profile
     from pipeline.data.recording import EncoderResolution, write_recording
     from pipeline.data.simulation import simulate_recording
 
+    notes = _run_notes(operator, sample, note, tags)  # a bad tag is refused before the computation
     refuse_existing(out, force)  # before the long computation; the writer refuses too
     _check_sample_count(duration, rate)
     p = load_params_option(params)
@@ -147,6 +173,7 @@ def simulate_cmd(
             rec = simulate_recording(p, u, duration, y0=y0, rate_hz=rate, encoder=encoder, progress=step)
     else:
         rec = simulate_recording(p, u, duration, y0=y0, rate_hz=rate, encoder=encoder)
+    rec = dataclasses.replace(rec, meta=rec.meta.with_notes(notes))
     write_recording(out, rec, force=force)
     speed = (rec.theta_rad[-1] - rec.theta_rad[len(rec) // 2]) / (rec.time_s[-1] - rec.time_s[len(rec) // 2])
     typer.echo(f"wrote {out}: {duration:g} s at {rate:g} Hz ({len(rec)} samples); "
@@ -238,6 +265,10 @@ def acquire_cmd(
     speed: float = typer.Option(1.0, "--speed", help="With --sim: device time per wall time."),
     reveal_params: bool = typer.Option(False, "--reveal-params", help="With --sim: record the parameters in the "
                                        "recording (default: kept out, in OUT.truth.toml)."),
+    operator: str = OPERATOR_OPTION,
+    sample: str = SAMPLE_OPTION,
+    note: str = NOTE_OPTION,
+    tags: Optional[list[str]] = TAG_OPTION,
 ):
     """Record a run: supply on, voltage profile, both encoders; then 0 V and output off."""
     import signal
@@ -251,6 +282,7 @@ def acquire_cmd(
 
     if not sim and (params is not None or reveal_params or speed != 1.0):
         raise RigError("--params, --speed and --reveal-params apply only with --sim", field="--sim")
+    notes = _run_notes(operator, sample, note, tags)
     choice = find_rig_config(config, template_allowed=sim)
     config = choice.path
     cfg = load_rig_config(config)
@@ -277,7 +309,7 @@ def acquire_cmd(
     sys.stdout.flush()
     # which file the limits came from, for whoever reads the recording later
     used = toml_tables([("run.config", {"file": str(choice.path), "origin": choice.origin})])
-    kw = dict(force=force, notify=_stderr_line, restore_signals=False, notes_toml=used)
+    kw = dict(force=force, notify=_stderr_line, restore_signals=False, notes_toml=used, run_notes=notes)
     state = None
     try:
         with LiveDisplay() as display:
@@ -869,6 +901,12 @@ def info_cmd(recording: Path = typer.Argument(..., help="HDF5 recording to descr
          + ("; raw counts recorded" if rec.theta_counts is not None else "")),
         ("profile", _one_line(m.voltage_profile) or "none recorded"),
     ]
+    # who, what and why, only those given; the note on one line
+    rows += [(name, value) for name, value in (("operator", m.operator), ("sample", m.sample),
+                                               ("note", " ".join(m.note.split())), ("tags", ", ".join(m.tags)))
+             if value]
+    if m.import_source:
+        rows.append(("imported from", f"{m.import_source} (SHA-256 {m.import_sha256})"))
     if m.initial is not None:
         i = m.initial
         rows.append(("initial state", f"theta {i.theta_rad:.6g} rad, phi {i.phi_rad:.6g} rad, theta_dot "

@@ -5,6 +5,7 @@ writer process with SIGKILL.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import signal
@@ -29,6 +30,7 @@ from pipeline.data.recording import (
     Recording,
     RecordingMeta,
     RecordingWriter,
+    RunNotes,
     export_csv,
     import_csv,
     read_recording,
@@ -721,3 +723,112 @@ def test_cli_as_a_real_process(tmp_path):
     for command in (["import", "--help"], ["export", "--help"]):
         result = CliRunner().invoke(app, command)
         assert result.exit_code == 0 and "--force" in result.output
+
+
+# ----------------------------------------------------------------------------- who, what and why; import source
+
+
+NOTES = RunNotes(operator="Zoë O'Brien", sample="pendulum B, new bearing", note="after re-glueing the arm\nsecond try",
+                 tags=("damping", "long run", "a, b"))
+
+
+def test_run_notes_round_trip_through_both_writers(tmp_path):
+    rec = random_recording(n=300, seed=6)
+    rec = Recording(*(getattr(rec, name) for name in SERIES), meta=rec.meta.with_notes(NOTES),
+                    theta_counts=rec.theta_counts, phi_counts=rec.phi_counts)
+    whole = read_recording(write_recording(tmp_path / "whole.h5", rec))
+    with RecordingWriter(tmp_path / "live.h5", rec.meta, counts=True) as writer:
+        writer.append(*(getattr(rec, name) for name in SERIES + ("theta_counts", "phi_counts")))
+        writer.flush()
+        live = read_recording(writer.partial_path)  # a live file has them from the start
+    closed = read_recording(tmp_path / "live.h5")
+    for back in (whole, live, closed):
+        assert back.meta.notes == NOTES
+        assert (back.meta.operator, back.meta.sample, back.meta.note) == (NOTES.operator, NOTES.sample, NOTES.note)
+        assert back.meta.tags == NOTES.tags and isinstance(back.meta.tags, tuple)
+    assert whole.meta == rec.meta
+
+
+def test_a_file_without_notes_reads_with_empty_ones(tmp_path):
+    """Files before format 1.1 have no notes and no import source: "" and no tags."""
+    rec = random_recording(n=20, seed=7, operator="someone", tags=("x",), import_source="a.csv",
+                           import_sha256="0" * 64)
+    path = write_recording(tmp_path / "run.h5", rec)
+    with h5py.File(path, "r+") as f:
+        for name in ("operator", "sample", "note", "tags", "import_source", "import_sha256"):
+            del f.attrs[name]
+    meta = read_recording(path).meta
+    assert meta.notes == RunNotes() and meta.tags == ()
+    assert meta.import_source == "" and meta.import_sha256 == ""
+    assert meta.config == rec.meta.config  # the rest as written
+
+
+def test_run_notes_refuse_what_is_not_text():
+    with pytest.raises(RigError) as info:
+        RunNotes(tags=("ok", " "))
+    assert info.value.field == "tags"
+    with pytest.raises(RigError) as info:
+        RunNotes(tags="damping")  # a string is not a sequence of tags
+    assert info.value.field == "tags"
+    with pytest.raises(RigError) as info:
+        RunNotes(operator=42)
+    assert info.value.field == "operator"
+    with pytest.raises(RigError) as info:
+        RecordingMeta(source="import", sample_rate_hz=10.0, import_sha256="not a digest")
+    assert info.value.field == "import_sha256"
+    assert RunNotes(tags=["a", "b"]).tags == ("a", "b")  # a list is taken, kept as a tuple
+
+
+def test_import_records_the_file_name_and_the_sha256_of_its_bytes(tmp_path):
+    path = tmp_path / "other system.csv"
+    path.write_bytes(b"\xef\xbb\xbftime_s,theta_rad,phi_rad,voltage_V\r\n0,0,0.5,-8\r\n0.002,0.1,0.25,-8\r\n\r\n")
+    rec = import_csv(path, run_notes=NOTES)
+    assert rec.meta.import_source == "other system.csv"
+    assert rec.meta.import_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert rec.meta.notes == NOTES
+    back = read_recording(write_recording(tmp_path / "run.h5", rec))
+    assert (back.meta.import_source, back.meta.import_sha256) == (rec.meta.import_source, rec.meta.import_sha256)
+    # one byte more (a trailing blank line) reads to the same samples but is another file
+    path.write_bytes(path.read_bytes() + b"\r\n")
+    again = import_csv(path)
+    assert_same(rec, again, names=SERIES)
+    assert again.meta.import_sha256 == hashlib.sha256(path.read_bytes()).hexdigest() != rec.meta.import_sha256
+    assert again.meta.notes == RunNotes()
+
+
+def test_import_hashes_a_file_larger_than_its_read_buffer(tmp_path):
+    rec = random_recording(n=40_000, seed=8, counts=False)  # several MB: many reads through the hash
+    export_csv(rec, tmp_path / "big.csv")
+    back = import_csv(tmp_path / "big.csv")
+    assert back.meta.import_sha256 == hashlib.sha256((tmp_path / "big.csv").read_bytes()).hexdigest()
+    assert_same(rec, back, names=SERIES)
+
+
+def test_cli_import_records_notes_and_source_and_info_shows_them(tmp_path):
+    export_csv(random_recording(n=50, seed=9, counts=False), tmp_path / "in.csv")
+    runner = CliRunner()
+    args = ["import", str(tmp_path / "in.csv"), str(tmp_path / "run.h5"), "--operator", NOTES.operator,
+            "--sample", NOTES.sample, "--note", NOTES.note]
+    for tag in NOTES.tags:
+        args += ["--tag", tag]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    meta = read_recording(tmp_path / "run.h5").meta
+    digest = hashlib.sha256((tmp_path / "in.csv").read_bytes()).hexdigest()
+    assert meta.notes == NOTES and meta.import_source == "in.csv" and meta.import_sha256 == digest
+    result = runner.invoke(app, ["info", str(tmp_path / "run.h5")])
+    assert result.exit_code == 0, result.output
+    for words in (NOTES.operator, NOTES.sample, "after re-glueing the arm second try", "damping, long run, a, b",
+                  f"in.csv (SHA-256 {digest})"):
+        assert words in result.output, (words, result.output)
+    # a recording without notes shows none of those lines
+    runner.invoke(app, ["import", str(tmp_path / "in.csv"), str(tmp_path / "plain.h5")])
+    result = runner.invoke(app, ["info", str(tmp_path / "plain.h5")])
+    assert result.exit_code == 0 and "operator" not in result.output and "tags" not in result.output
+
+
+def test_cli_import_refuses_an_empty_tag_and_writes_nothing(tmp_path):
+    export_csv(random_recording(n=50, seed=9, counts=False), tmp_path / "in.csv")
+    result = CliRunner().invoke(app, ["import", str(tmp_path / "in.csv"), str(tmp_path / "run.h5"), "--tag", ""])
+    assert result.exit_code == 2 and "tags" in result.stderr
+    assert files_in(tmp_path) == ["in.csv"]
