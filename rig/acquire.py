@@ -371,7 +371,7 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
             source: str = "hardware", params_toml: str = "", notes_toml: str = "", run_notes: RunNotes | None = None,
             on_status: Callable[[RunStatus], None] | None = None,
             notify: Callable[[str], None] | None = None, restore_signals: bool = True,
-            clock_ratio: float | None = None) -> AcquisitionResult:
+            clock_ratio: float | None = None, stop: Callable[[], bool] | None = None) -> AcquisitionResult:
     """Record a run to ``out`` (HDF5, docs/format.md) with its raw log ``out + '.raw'``.
 
     profile: the voltage profile (V) from lead_in_s on; duration_s: its length (s).
@@ -382,6 +382,10 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
     text when the run starts stopping and for a Ctrl-C during the shutdown.
     clock_ratio: device seconds per host second, by which commands are timed
     (acquire_sim passes the simulated rig's speed); None estimates it.
+    stop: asked every turn of the loop (at most 50 ms apart); True stops the run
+    as a Ctrl-C does (status "interrupted", 0 V, output off), so that a notebook
+    or another thread can stop it (e.g. ``stop=event.is_set``). Signals are
+    watched only when acquire runs in the main thread.
 
     RigError before anything is switched on (a voltage outside the limits, an
     existing output without force, a device that does not answer). Once the supply
@@ -416,7 +420,7 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
         raise
     run = _Run(cfg, plan, out, force, header, supply, enc, rawlog, clock_ratio)
     with _SignalGuard(notify, restore_signals) as guard:
-        return run.execute(guard, on_status, notify)
+        return run.execute(guard, on_status, notify, stop)
 
 
 class _Run:
@@ -443,7 +447,7 @@ class _Run:
 
     # -------------------------------------------------------- the run's phases
 
-    def execute(self, guard: _SignalGuard, on_status, notify) -> AcquisitionResult:
+    def execute(self, guard: _SignalGuard, on_status, notify, stop=None) -> AcquisitionResult:
         status, message, error = "complete", "", None
         # The profile is evaluated by compiled code whose first call loads it (about a second): done
         # here, that second does not fall at the profile's first step, where it would send the step
@@ -456,7 +460,7 @@ class _Run:
             self.rawlog.event(event="output", t_s=None, on=True)
             self.enc.start()
             self.last_frame_host = time.monotonic()
-            status, message = self._loop(guard, on_status)
+            status, message = self._loop(guard, on_status, stop)
         except Disconnected as exc:
             status, message = "disconnected", str(exc)
         except DeviceError as exc:  # a supply error (SupplyError), a device that answered wrongly
@@ -470,7 +474,7 @@ class _Run:
             notify(f"stopping ({status}{': ' + message if message else ''}); setting 0 V and switching the output off")
         return self._shutdown(status, message, error, guard)
 
-    def _loop(self, guard: _SignalGuard, on_status) -> tuple[str, str]:
+    def _loop(self, guard: _SignalGuard, on_status, stop) -> tuple[str, str]:
         acq = self.cfg.acquisition
         now = time.monotonic()
         next_flush, next_check = now + acq.flush_interval_s, now + acq.supply_check_interval_s
@@ -479,6 +483,8 @@ class _Run:
         while True:
             if guard.count:
                 return "interrupted", f"stopped by {guard.name}" + (" (Ctrl-C)" if guard.name == "SIGINT" else "")
+            if stop is not None and stop():
+                return "interrupted", "stopped by the caller (stop)"
             chunk = self.enc.read_chunk(timeout_s=0.05)
             now = time.monotonic()
             if chunk is not None:
@@ -753,7 +759,7 @@ def simulated_rig(cfg: RigConfig, params=None, *, speed: float = 1.0, faults=Non
         raise RigError(str(exc), field="--sim") from None
     try:
         yield sim, replace(cfg, encoder=replace(cfg.encoder, port=sim.encoder_path),
-                           supply=replace(cfg.supply, port=sim.supply_path))
+                           supply=replace(cfg.supply, port=sim.supply_path, visa_address=None))
     finally:
         sim.stop()
 

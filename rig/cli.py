@@ -22,6 +22,17 @@ app = typer.Typer(
 )
 
 
+JSON_HELP = " ('-': to standard output, the other lines then go to standard error)."
+
+
+def _say_for(json_path):
+    """typer.echo, to standard error when the JSON goes to standard output (--json -), so that stdout is JSON alone."""
+    from pipeline.data.reports import is_stdout
+
+    err = is_stdout(json_path)
+    return lambda text="": typer.echo(text, err=err)
+
+
 def user_errors(func):
     """Turn a RigError into one red line on stderr and exit code 2."""
 
@@ -254,7 +265,8 @@ def acquire_cmd(
     config: Optional[Path] = typer.Option(None, "--config", help="Rig config: ports, encoders, limits "
                                           "(default: $RIG_CONFIG, else the user's, see `rig config show`; "
                                           "--sim falls back to the shipped template)."),
-    voltage: float = typer.Option(-9.0, "--voltage", help="Step voltage in V (ignored with --profile)."),
+    voltage: float = typer.Option(-9.0, "--u0", "--voltage", help="Step voltage u0 in V (ignored with --profile; "
+                                  "--voltage is the old name)."),
     profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (examples/profiles/)."),
     duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing recording and raw log."),
@@ -447,7 +459,8 @@ def diagnose_cmd(
     params: Path = typer.Option(None, "--params", help="Where the model starts (TOML, e.g. the output of rig identify); "
                                 "default: the paper's values. The diagnosis refits it first."),
     out: Path = typer.Option(Path("diagnosis"), "--out", help="Directory for the figures, extended.toml and report.json."),
-    json_path: Path = typer.Option(None, "--json", help="Write the JSON report here (default: OUT/report.json)."),
+    json_path: Path = typer.Option(None, "--json", help="Write the JSON report here (default: OUT/report.json)"
+                                   + JSON_HELP),
     fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
     candidates: str = typer.Option(None, "--candidates", help="Comma-separated effects to consider (default: the whole "
                                    "catalogue, model/effects.py)."),
@@ -458,11 +471,13 @@ def diagnose_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
+    from pipeline.data.reports import is_stdout
     from pipeline.data.runs import load_runs
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
     from pipeline.diagnosis.report import summary_lines, write_report
 
-    for p in ([json_path] if json_path else []) + [out / "report.json", out / "extended.toml"]:
+    say = _say_for(json_path)
+    for p in ([] if is_stdout(json_path) else [json_path or out / "report.json"]) + [out / "extended.toml"]:
         refuse_existing(p, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit, None)
     start = load_params_option(params)
@@ -471,12 +486,12 @@ def diagnose_cmd(
     settings = DiagnoseSettings(candidates=names, refit=refit, max_causes=max_causes)
     t0 = time.perf_counter()
     result = diagnose(recordings, start, config, settings,
-                      progress=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
+                      progress=lambda text: say(f"[{_duration(time.perf_counter() - t0)}] {text}"))
     for line in summary_lines(result):
-        typer.echo(line)
+        say(line)
     data = write_report(result, out, json_path=json_path, force=force)
-    typer.echo(f"wrote {out}/ (figures, extended.toml, report) and {json_path or out / 'report.json'}; "
-               f"extended parameter set: {data['params_file']} ({_duration(time.perf_counter() - t0)})")
+    say(f"wrote {out}/ (figures, extended.toml, report) and {json_path or out / 'report.json'}; "
+        f"extended parameter set: {data['params_file']} ({_duration(time.perf_counter() - t0)})")
 
 
 @app.command("demo")
@@ -514,38 +529,42 @@ def compare_cmd(
     params: Path = typer.Option(None, "--params", help=PARAMS_HELP),
     fit: Path = typer.Option(None, "--fit", help=FIT_HELP + " (for T_f, the weights and the grid)"),
     transient: float = typer.Option(20.0, "--transient", help="Seconds left out of K, spectra, sections and mean speed."),
-    out: Path = typer.Option(None, "--out", help="JSON file of the numbers; default: RUN-stem.compare.json here."),
+    out: Path = typer.Option(None, "--json", "--out", help="JSON file of the numbers; default: RUN-stem.compare.json "
+                             "here" + JSON_HELP + " --out is the old name."),
     report: Path = typer.Option(None, "--report", help="Directory for the figures."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
     from pipeline.data.figures import save_figures
+    from pipeline.data.reports import is_stdout
     from pipeline.data.runs import load_runs
     from pipeline.dynamics.compare import compare, plot_comparison, save_comparison
 
     out = out if out is not None else Path(f"{run.stem}.compare.json")
-    refuse_existing(out, force)  # before the long computation; the writer refuses too
+    say = _say_for(out)
+    if not is_stdout(out):
+        refuse_existing(out, force)  # before the long computation; the writer refuses too
     config = _fit_config_option(fit)
     (recording,) = load_runs([run], config)
     result = compare(recording, load_params_option(params), config, transient_s=transient)
-    typer.echo(f"{run}: F_O = {result.F_O:.4g}, RMS residual phi {result.rms_phi_rad:.4g} rad, "
+    say(f"{run}: F_O = {result.F_O:.4g}, RMS residual phi {result.rms_phi_rad:.4g} rad, "
                f"omega_f {result.rms_omega_rad_s:.4g} rad/s (first {result.short_s:g} s: "
                f"{result.rms_phi_short_rad:.4g} rad, {result.rms_omega_short_rad_s:.4g} rad/s)")
-    typer.echo(f"{'':<48} {'recording':>12} {'simulation':>12}")
+    say(f"{'':<48} {'recording':>12} {'simulation':>12}")
     for name, a, b in result.table():
-        typer.echo(f"{name:<48} {a:>12} {b:>12}")
-    typer.echo(f"predictable for {result.predictability_s:.3g} s (simulations one encoder count apart in phi_0); "
+        say(f"{name:<48} {a:>12} {b:>12}")
+    say(f"predictable for {result.predictability_s:.3g} s (simulations one encoder count apart in phi_0); "
                f"{'chaotic: compare the statistics, not the residuals' if result.chaotic else 'not chaotic over this run'}")
-    typer.echo(f"spectral distance {result.spectral_distance_db:.3g} dB; section points, KS statistic: "
+    say(f"spectral distance {result.spectral_distance_db:.3g} dB; section points, KS statistic: "
                f"phi {result.sections_ks_phi:.3f}, phi_dot {result.sections_ks_phi_dot:.3f}")
     for note in result.notes:
-        typer.echo(f"note: {note}")
-    save_comparison(result, out, force=force)
-    typer.echo(f"wrote {out}")
+        say(f"note: {note}")
     if report is not None:
         report.mkdir(parents=True, exist_ok=True)
         for path in save_figures(plot_comparison(result), report, force=force):
-            typer.echo(f"wrote {path}")
+            say(f"wrote {path}")
+    save_comparison(result, out, force=force)
+    say(f"wrote {out}")
 
 
 # ------------------------------------------------------------ nonlinear dynamics
@@ -555,18 +574,20 @@ THETA0_HELP = "Initial crank angle in rad (paper: -pi/2)."
 
 def _refuse_existing(paths, force: bool):
     """Refuse before any long computation if an output exists (and --force is not given)."""
+    from pipeline.data.reports import is_stdout
+
     for path in paths:
-        if path is not None:
+        if path is not None and not is_stdout(path):
             refuse_existing(path, force, need_dir=True)
 
 
-def _print_orbit(orbit):
+def _print_orbit(orbit, say=typer.echo):
     s = orbit.summary()
     K = "undefined (period 1: the section series is constant)" if s["K"] is None else f"{s['K']:.3f}"
     period = "" if s["period"] is None else f", period {s['period']}"
-    typer.echo(f"{s['class']}{period} (confidence {s['confidence']:.2f}); K = {K}; "
-               f"mean crank speed {s['theta_dot_mean_rad_s']:.4f} rad/s over {s['revolutions']} revolutions")
-    typer.echo(f"why: {s['reason']}")
+    say(f"{s['class']}{period} (confidence {s['confidence']:.2f}); K = {K}; "
+        f"mean crank speed {s['theta_dot_mean_rad_s']:.4f} rad/s over {s['revolutions']} revolutions")
+    say(f"why: {s['reason']}")
     for w in s["warnings"]:
         typer.secho(f"warning: {w}", fg=typer.colors.YELLOW, err=True)
 
@@ -583,7 +604,7 @@ def orbit_cmd(
     theta_dot0: float = typer.Option(0.0, "--theta-dot0", help="Initial crank speed in rad/s."),
     phi_dot0: float = typer.Option(0.0, "--phi-dot0", help="Initial pendulum speed in rad/s."),
     sample: float = typer.Option(100.0, "--sample", help="Seconds sampled at 3124 Hz for the portrait and spectrum."),
-    json_path: Path = typer.Option(None, "--json", help="Write class, period, K and the rest as JSON."),
+    json_path: Path = typer.Option(None, "--json", help="Write class, period, K and the rest as JSON" + JSON_HELP),
     plot: Path = typer.Option(None, "--plot", help="Write Fig. 4 and 5 for this steady state (PNG)."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ):
@@ -597,16 +618,17 @@ def orbit_cmd(
         raise RigError(f"must be positive to draw the portrait and the spectrum, got {sample:g} s",
                        field="--sample")
     # sampled with or without --plot, so that the spectrum weighs in the same either way
+    say = _say_for(json_path)
     orbit = steady_orbit(load_params_option(params), u0, (theta0, phi0, theta_dot0, phi_dot0),
                          transient_s=transient, revolutions=revolutions, sample_s=sample)
-    _print_orbit(orbit)
-    if json_path:
-        write_orbit_json(orbit, json_path, force=force)
-        typer.echo(f"wrote {json_path}")
+    _print_orbit(orbit, say)
     if plot:
         save_figure(plot_orbit(orbit.phi_rad, orbit.phi_dot_rad_s, orbit.sections, orbit.spectrum,
                                title=f"u0 = {u0:g} V after {transient:g} s: {_verdict(orbit)}"), plot, force)
-        typer.echo(f"wrote {plot}")
+        say(f"wrote {plot}")
+    if json_path:
+        write_orbit_json(orbit, json_path, force=force)
+        say(f"wrote {json_path}")
 
 
 def _verdict(orbit):
@@ -621,7 +643,7 @@ def _verdict(orbit):
 def chaos_cmd(
     recording: Path = typer.Argument(..., help="HDF5 recording to read."),
     transient: float = typer.Option(0.0, "--transient", help="Seconds at the start to discard."),
-    json_path: Path = typer.Option(None, "--json", help="Write class, period, K and the rest as JSON."),
+    json_path: Path = typer.Option(None, "--json", help="Write class, period, K and the rest as JSON" + JSON_HELP),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing JSON file."),
 ):
     """K of the 0-1 test and the class of the steady state in a recording."""
@@ -629,11 +651,12 @@ def chaos_cmd(
     from pipeline.dynamics.steady import recording_orbit, write_orbit_json
 
     _refuse_existing([json_path], force)
+    say = _say_for(json_path)
     orbit = recording_orbit(read_recording(recording), transient_s=transient, source=str(recording))
-    _print_orbit(orbit)
+    _print_orbit(orbit, say)
     if json_path:
         write_orbit_json(orbit, json_path, force=force)
-        typer.echo(f"wrote {json_path}")
+        say(f"wrote {json_path}")
 
 
 @app.command("portrait")

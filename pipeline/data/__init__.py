@@ -17,6 +17,7 @@ _WHERE = {
     "runs": ("Run", "prepare_run", "load_runs", "profile_from_samples", "parse_profile", "switch_off_time",
              "simulate_on_grids", "on_grid"),
     "figures": ("save_figure", "save_figures", "new_figure"),
+    "reports": ("write_json", "report_text", "software", "is_stdout", "STDOUT"),
 }
 
 __all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)

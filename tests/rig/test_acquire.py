@@ -419,6 +419,29 @@ def test_ctrl_c_again_during_the_shutdown_still_leaves_0_V(tmp_path):
 # ------------------------------------------------------------------ refusals and checks
 
 
+def test_a_run_in_another_thread_stops_when_its_stop_callable_says_so(tmp_path):
+    # a notebook or another framework runs acquire in a worker thread (no signals there) and stops it
+    import threading
+
+    stop, results = threading.Event(), []
+    with sim_rig(speed=2.0) as sim:
+        worker = threading.Thread(target=lambda: results.append(
+            acquire(rig_cfg(sim), VoltageProfile.step(-6.0), 30.0, tmp_path / "run.h5", stop=stop.is_set,
+                    clock_ratio=sim.speed)))
+        worker.start()
+        time.sleep(1.5)
+        assert worker.is_alive()  # still recording: a 30 s profile
+        stop.set()
+        worker.join(timeout=10)
+        assert not worker.is_alive()
+        assert_supply_safe(sim)
+    (result,) = results
+    assert result.status == "interrupted" and result.exit_code == EXIT_CODES["interrupted"] and result.supply_safe
+    assert "stopped by the caller" in result.message
+    rec = read_recording(result.path)
+    assert rec.meta.status == "interrupted" and 0.5 < rec.time_s[-1] < 10.0
+
+
 def test_a_voltage_outside_the_limits_is_refused_before_anything_is_sent(tmp_path):
     excursion = VoltageProfile.steps([0.0, 1.0, 2.0], [-6.0, 13.0, -6.0])  # beyond u_max_V for a second
     with sim_rig() as sim:
