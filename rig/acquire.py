@@ -180,6 +180,8 @@ def _stats(c: Counts) -> AcquisitionStats:
 def _devices_toml(h: dict, first_ticks: int | None) -> str:
     enc = {"identity": h["encoder_identity"], "protocol_version": ".".join(map(str, h["protocol_version"])),
            "counts_per_rev": list(h["counts_per_rev"]), "tick_hz": h["tick_hz"], "rate_hz": h["rate_hz"]}
+    if h.get("encoder_warnings"):
+        enc["warnings"] = list(h["encoder_warnings"])  # e.g. a rate the device rounded
     if first_ticks is not None:
         enc["first_ticks"] = first_ticks  # the raw tick count of the first frame: t = 0 of the recording
     return toml_tables([("encoder", enc), ("supply", {"identity": h["supply_identity"]})])
@@ -408,7 +410,7 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
         "library_versions": library_versions(), "source": source, "params": params_toml, "config": cfg.to_toml() + "\n" + _run_toml(plan, out, notes_toml),
         "encoder_identity": enc.info.identity, "protocol_version": list(enc.info.version),
         "counts_per_rev": list(enc.info.counts_per_rev), "tick_hz": enc.info.tick_hz, "rate_hz": enc.info.rate_hz,
-        "supply_identity": supply.identity, "initial_window_s": INITIAL_WINDOW_S,
+        "encoder_warnings": list(enc.info.warnings), "supply_identity": supply.identity, "initial_window_s": INITIAL_WINDOW_S,
         # in the header, so that `rig recover` rebuilds them with the rest of the metadata
         "run_notes": asdict(run_notes or RunNotes()),
     }
@@ -418,6 +420,9 @@ def acquire(cfg: RigConfig, profile: VoltageProfile, duration_s: float, out, *, 
         enc.close()
         supply.close()
         raise
+    for warning in enc.info.warnings:
+        if notify is not None:
+            notify(f"warning: {warning}")
     run = _Run(cfg, plan, out, force, header, supply, enc, rawlog, clock_ratio)
     with _SignalGuard(notify, restore_signals) as guard:
         return run.execute(guard, on_status, notify, stop)

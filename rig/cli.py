@@ -14,12 +14,25 @@ import typer
 from model.errors import RigError
 from model.files import refuse_existing
 
+EXIT_CODES_HELP = (
+    "Exit codes: 0 done; 2 bad input (a file, a field or an option: one red line says which; an output that "
+    "exists, without --force); 3 acquisition: the encoder's stream was lost or stalled; 4 acquisition: a device "
+    "error, or the supply not confirmed at 0 V; 130 interrupted (Ctrl-C, SIGTERM, or stop() from Python), 0 V "
+    "and output off. Anything else is a bug: please report it."
+)
+
 app = typer.Typer(
     help="Lab software for the DC-motor-driven pendulum on a slider-crank.",
+    epilog=EXIT_CODES_HELP,
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
 )
+
+
+def flag(name: str, **kw):
+    """A boolean option that takes no value (shown without one in the help)."""
+    return typer.Option(False, name, metavar="", **kw)
 
 
 JSON_HELP = " ('-': to standard output, the other lines then go to standard error)."
@@ -70,7 +83,7 @@ def import_cmd(
         None, "--counts-per-rev",
         help="The encoders' resolution: one value for both, or THETA,PHI. Without it the step is found in the "
              "data (and said)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+    force: bool = flag("--force", help="Overwrite an existing output file."),
     operator: str = OPERATOR_OPTION,
     sample: str = SAMPLE_OPTION,
     note: str = NOTE_OPTION,
@@ -119,7 +132,7 @@ def _counts_option(text: str):
 def export_cmd(
     recording: Path = typer.Argument(..., help="HDF5 recording to read."),
     csv_path: Path = typer.Argument(..., help="CSV file to write."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+    force: bool = flag("--force", help="Overwrite an existing output file."),
 ):
     """Export an HDF5 recording as CSV (time_s,theta_rad,phi_rad,voltage_V)."""
     from pipeline.data.recording import export_csv, read_recording
@@ -153,7 +166,7 @@ def simulate_cmd(
     phi_dot0: float = typer.Option(0.0, "--phi-dot0", help="Initial pendulum speed in rad/s."),
     rate: float = typer.Option(3124.0, "--rate", help="Sampling rate in Hz (the rig's: 3124)."),
     counts: int = typer.Option(0, "--counts", help="Quantise both angles to this many encoder counts/rev (0: exact)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing output file."),
+    force: bool = flag("--force", help="Overwrite an existing output file."),
     operator: str = OPERATOR_OPTION,
     sample: str = SAMPLE_OPTION,
     note: str = NOTE_OPTION,
@@ -269,13 +282,13 @@ def acquire_cmd(
                                   "--voltage is the old name)."),
     profile: Optional[Path] = typer.Option(None, "--profile", help="Voltage profile TOML (examples/profiles/)."),
     duration: float = typer.Option(60.0, "--duration", help="Length of the profile in s (after the lead-in)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing recording and raw log."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Check config, profile and devices; switch nothing on."),
-    sim: bool = typer.Option(False, "--sim", help="Use the built-in simulated rig (no ports needed)."),
+    force: bool = flag("--force", help="Overwrite an existing recording and raw log."),
+    dry_run: bool = flag("--dry-run", help="Check config, profile and devices; switch nothing on."),
+    sim: bool = flag("--sim", help="Use the built-in simulated rig (no ports needed)."),
     params: Optional[Path] = typer.Option(None, "--params", help="With --sim: the simulated rig's parameter TOML "
                                           "(may switch on effects of model/effects.py)."),
     speed: float = typer.Option(1.0, "--speed", help="With --sim: device time per wall time."),
-    reveal_params: bool = typer.Option(False, "--reveal-params", help="With --sim: record the parameters in the "
+    reveal_params: bool = flag("--reveal-params", help="With --sim: record the parameters in the "
                                        "recording (default: kept out, in OUT.truth.toml)."),
     operator: str = OPERATOR_OPTION,
     sample: str = SAMPLE_OPTION,
@@ -314,6 +327,8 @@ def acquire_cmd(
                    f"{report.encoder.version[1]}, {report.encoder.counts_per_rev[0]}/{report.encoder.counts_per_rev[1]}"
                    f" counts/rev, {report.encoder.rate_hz:g} Hz)")
         typer.echo(f"supply:  {report.supply_identity}")
+        for warning in report.encoder.warnings:
+            typer.secho(f"warning: {warning}", fg=typer.colors.YELLOW, err=True)
         typer.echo("dry run: nothing was switched on")
         return
     typer.echo(f"recording to {out} (raw log {acq.rawlog_path(out)}); Ctrl-C stops safely")
@@ -356,7 +371,7 @@ def recover_cmd(
     rawlog: Path = typer.Argument(..., help="Raw log of a run (OUT.raw)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Recording to write (default: the raw log's name "
                                        "without .raw)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing recording."),
+    force: bool = flag("--force", help="Overwrite an existing recording."),
 ):
     """Rebuild the recording of a run from its raw log (after a crash, a kill, a full disk)."""
     from rig.acquire import recover
@@ -406,8 +421,8 @@ def identify_cmd(
     seed: int = typer.Option(None, "--seed", help="Seed of the bootstrap resamples (overrides the fit config)."),
     report: Path = typer.Option(None, "--report", help="Directory for Fig. 2 (fit.png), Fig. 3 (restarts.png) and identify.json."),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="Checkpoint prefix; default: OUT.checkpoint (one JSON per stage)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from the checkpoints of a stopped fit."),
-    force: bool = typer.Option(False, "--force", help="Overwrite the output and start over existing checkpoints."),
+    resume: bool = flag("--resume", help="Continue from the checkpoints of a stopped fit."),
+    force: bool = flag("--force", help="Overwrite the output and start over existing checkpoints."),
 ):
     """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
     from model.params import save_params
@@ -468,7 +483,7 @@ def diagnose_cmd(
     max_causes: int = typer.Option(3, "--max-causes", min=1,
                                    help="Causes named one after another at most (each round starts from the "
                                         "model with the causes before it)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing report."),
+    force: bool = flag("--force", help="Overwrite an existing report."),
 ):
     """Say what the model gets wrong on the runs, which effect is missing, and what adding it gains."""
     from pipeline.data.reports import is_stdout
@@ -507,7 +522,7 @@ def demo_cmd(
     max_causes: int = typer.Option(None, "--max-causes", min=1, help="Causes the diagnosis names one after another "
                                    "at most (default: as many as effects hidden, to keep the demo short; rig "
                                    "diagnose goes on until a round names none)."),
-    force: bool = typer.Option(False, "--force", help="Run again over an existing demo directory."),
+    force: bool = flag("--force", help="Run again over an existing demo directory."),
 ):
     """The whole story on the simulated rig: hidden effect, three runs, identification, diagnosis, report."""
     from rig.demo import run_demo
@@ -532,7 +547,7 @@ def compare_cmd(
     out: Path = typer.Option(None, "--json", "--out", help="JSON file of the numbers; default: RUN-stem.compare.json "
                              "here" + JSON_HELP + " --out is the old name."),
     report: Path = typer.Option(None, "--report", help="Directory for the figures."),
-    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+    force: bool = flag("--force", help="Overwrite existing output files."),
 ):
     """Simulate a recorded run and put the simulation beside it: residuals, phase portraits, spectra, 0-1 test."""
     from pipeline.data.figures import save_figures
@@ -606,7 +621,7 @@ def orbit_cmd(
     sample: float = typer.Option(100.0, "--sample", help="Seconds sampled at 3124 Hz for the portrait and spectrum."),
     json_path: Path = typer.Option(None, "--json", help="Write class, period, K and the rest as JSON" + JSON_HELP),
     plot: Path = typer.Option(None, "--plot", help="Write Fig. 4 and 5 for this steady state (PNG)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+    force: bool = flag("--force", help="Overwrite existing output files."),
 ):
     """The steady state at one voltage, from the paper's initial state by default."""
     from pipeline.data.figures import save_figure
@@ -644,7 +659,7 @@ def chaos_cmd(
     recording: Path = typer.Argument(..., help="HDF5 recording to read."),
     transient: float = typer.Option(0.0, "--transient", help="Seconds at the start to discard."),
     json_path: Path = typer.Option(None, "--json", help="Write class, period, K and the rest as JSON" + JSON_HELP),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing JSON file."),
+    force: bool = flag("--force", help="Overwrite an existing JSON file."),
 ):
     """K of the 0-1 test and the class of the steady state in a recording."""
     from pipeline.data.recording import read_recording
@@ -665,7 +680,7 @@ def portrait_cmd(
     recording: Path = typer.Argument(..., help="HDF5 recording to read."),
     out: Path = typer.Option(..., "--out", help="PNG to write: phase portrait and spectrum (Fig. 4 and 5)."),
     transient: float = typer.Option(0.0, "--transient", help="Seconds at the start to discard."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing PNG."),
+    force: bool = flag("--force", help="Overwrite an existing PNG."),
 ):
     """Draw the phase portrait with Poincare points and the spectrum of phi for a recording."""
     from pipeline.data.figures import save_figure
@@ -747,10 +762,10 @@ def bifurcation_cmd(
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address (tcp://host:8786) instead of local cores."),
     segment: int = typer.Option(30, "--segment", help="Voltages per parallel segment."),
     overlap: int = typer.Option(3, "--overlap", help="Warm-up voltages of a segment, checked against the one before."),
-    sequential: bool = typer.Option(False, "--sequential", help="One segment: the plain sequential sweep."),
+    sequential: bool = flag("--sequential", help="One segment: the plain sequential sweep."),
     confirm: float = typer.Option(2000.0, "--confirm", help="Seconds both runs continue where a join disagrees."),
-    confirm_all: bool = typer.Option(False, "--confirm-all", help="Confirm every disagreement, not only at joins."),
-    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+    confirm_all: bool = flag("--confirm-all", help="Confirm every disagreement, not only at joins."),
+    force: bool = flag("--force", help="Overwrite existing output files."),
 ):
     """Quasi-static sweep of u0 (paper Fig. 7): section points of phi, the class, period and K at each voltage."""
     from pipeline.dynamics.bifurcation import sweep, sweep_both
@@ -811,7 +826,7 @@ def map_cmd(
     scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address instead of local cores."),
     segment: int = typer.Option(30, "--segment", help="Voltages per parallel segment."),
     overlap: int = typer.Option(3, "--overlap", help="Warm-up voltages of a segment."),
-    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+    force: bool = flag("--force", help="Overwrite existing output files."),
 ):
     """Two-parameter map: an up-sweep of u0 for each value of a second parameter; class and K at each point."""
     from pipeline.dynamics.bifurcation import parameter_map
@@ -850,7 +865,7 @@ app.add_typer(config_app, name="config")
 def config_init_cmd(
     out: Optional[Path] = typer.Option(None, "--out", help="Where to write (default: the user's config directory, "
                                        "where `rig acquire` looks)."),
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing config."),
+    force: bool = flag("--force", help="Overwrite an existing config."),
 ):
     """Write the shipped template (the paper's rig, default ports, +-12 V) to edit for this lab's rig."""
     from model.files import write_text
@@ -893,7 +908,7 @@ def _print_version(value: bool) -> None:
 
 @app.callback()
 def _main(
-    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+    version: bool = flag("--version", callback=_print_version, is_eager=True,
                                  help="Print the version (and those of numpy, scipy, numba, h5py) and exit."),
 ):
     pass

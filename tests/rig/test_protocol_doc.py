@@ -152,12 +152,19 @@ def test_a_device_that_rounds_the_rate_is_warned_about_and_its_rate_is_used():
 
 
 def test_a_recording_from_a_rounding_device_has_the_device_rate(tmp_path):
+    said = []
     with _sim(round_rate=True, speed=4.0) as sim:
-        result = acquire(_cfg(sim, 3124.0), VoltageProfile.step(-3.0), 0.2, tmp_path / "r.h5")
+        result = acquire(_cfg(sim, 3124.0), VoltageProfile.step(-3.0), 0.2, tmp_path / "r.h5", notify=said.append)
+    import tomllib
+
     from pipeline.data.recording import read_recording
 
     rec = read_recording(result.path)
     assert result.status == "complete" and rec.meta.sample_rate_hz == 3125.0
+    # the warning is said as the run starts and stays with the recording
+    (warning,) = [line for line in said if line.startswith("warning:")]
+    assert "3124" in warning and "3125" in warning
+    assert tomllib.loads(rec.meta.devices)["encoder"]["warnings"] == [warning.removeprefix("warning: ")]
     periods = rec.time_s * 3125.0  # whole periods of the device's 320 ticks, not of 1e6 / 3124 ticks
     assert len(periods) > 100 and np.allclose(periods, np.round(periods), rtol=0, atol=1e-6)
 
