@@ -420,6 +420,7 @@ def identify_cmd(
     fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
     seed: int = typer.Option(None, "--seed", help="Seed of the bootstrap resamples (overrides the fit config)."),
     report: Path = typer.Option(None, "--report", help="Directory for Fig. 2 (fit.png), Fig. 3 (restarts.png) and identify.json."),
+    json_path: Path = typer.Option(None, "--json", help="Write the numbers (identify.json's) here too" + JSON_HELP),
     checkpoint: Path = typer.Option(None, "--checkpoint", help="Checkpoint prefix; default: OUT.checkpoint (one JSON per stage)."),
     resume: bool = flag("--resume", help="Continue from the checkpoints of a stopped fit."),
     force: bool = flag("--force", help="Overwrite the output and start over existing checkpoints."),
@@ -427,19 +428,22 @@ def identify_cmd(
     """Fit the model to recordings: F_O of Eq. 8, Nelder-Mead with bootstrap restarting, two stages (paper Sect. 3)."""
     from model.params import save_params
     from pipeline.data.runs import load_runs
-    from pipeline.fit.identify import identify, result_header, write_report
+    from pipeline.data.reports import write_json
+    from pipeline.fit.identify import identify, result_header, result_summary, write_report
 
-    refuse_existing(out, force)  # before the long computation; the writer refuses too
+    say = _say_for(json_path)
+    refuse_existing(out, force)  # before the long computation; the writers refuse too
+    _refuse_existing([json_path], force)
     config = _fit_config_option(fit, seed)
     start = load_params_option(init)
     recordings = load_runs(runs, config)
     for run in recordings:
         for note in (f"profile from {run.profile_rule}, initial state from {run.initial_rule}",) + run.notes:
-            typer.echo(f"{run.source}: {note}")
+            say(f"{run.source}: {note}")
 
     def show(p):
         pr = p.progress
-        typer.echo(f"stage {p.stage}/{p.n_stages} ({p.stage_name}) round {pr.round}/{pr.n_rounds}  "
+        say(f"stage {p.stage}/{p.n_stages} ({p.stage_name}) round {pr.round}/{pr.n_rounds}  "
                    f"best F_O {pr.f_best:.6g}  elapsed {_duration(pr.elapsed_s)}  "
                    f"stage left ~{_duration(pr.eta_s)}")
 
@@ -447,24 +451,27 @@ def identify_cmd(
     result = identify(recordings, start, config, checkpoint=prefix, resume=resume, force=force, progress=show)
     save_params(result.params, out, header=result_header(result), force=True)
     sens = result.sensitivity
-    typer.echo(f"{'parameter':<24} {'start':>11} {'fitted':>11} {'bootstrap':>10} {'std.err.':>9}")
+    say(f"{'parameter':<24} {'start':>11} {'fitted':>11} {'bootstrap':>10} {'std.err.':>9}")
     for k, name in enumerate(result.names):
-        flag = "  not determined" if name in sens.undetermined else ""
-        typer.echo(f"{name:<24} {result.initial[k]:>11.4g} {result.values[k]:>11.4g} "
-                   f"{result.spread_rel[k]:>9.2%} {sens.rse[k]:>9.2%}{flag}")
+        mark = "  not determined" if name in sens.undetermined else ""
+        say(f"{name:<24} {result.initial[k]:>11.4g} {result.values[k]:>11.4g} "
+                   f"{result.spread_rel[k]:>9.2%} {sens.rse[k]:>9.2%}{mark}")
     if result.polish is not None:
         pol = result.polish
-        typer.echo(f"least-squares polish: F_O {pol.f_start:.6g} -> {pol.f:.6g} "
+        say(f"least-squares polish: F_O {pol.f_start:.6g} -> {pol.f:.6g} "
                    f"({'kept' if pol.accepted else 'not kept'}; {pol.iterations} Jacobians, {_duration(pol.seconds)})")
-    typer.echo(f"F_O = {result.f:.6g}; singular values of the Jacobian: "
+    say(f"F_O = {result.f:.6g}; singular values of the Jacobian: "
                + ", ".join(f"{v:.3g}" for v in sens.singular_values))
     if sens.undetermined:
-        typer.echo(f"not determined by these data (95 % interval wider than +-{sens.rse_limit:.0%}): "
+        say(f"not determined by these data (95 % interval wider than +-{sens.rse_limit:.0%}): "
                    + ", ".join(sens.undetermined))
     if report is not None:
         for path in write_report(result, recordings, report, force=force):
-            typer.echo(f"wrote {path}")
-    typer.echo(f"wrote {out} ({_duration(result.seconds)})")
+            say(f"wrote {path}")
+    if json_path is not None:
+        write_json(json_path, result_summary(result), force=force)
+        say(f"wrote {json_path}")
+    say(f"wrote {out} ({_duration(result.seconds)})")
 
 
 @app.command("diagnose")

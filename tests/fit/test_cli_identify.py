@@ -70,9 +70,14 @@ def test_identify_writes_a_parameter_set_with_the_paper_keys_and_a_report(files)
     again = CliRunner().invoke(app, ["identify", *map(str, runs), "--fit", str(fit), "--out", str(out)])
     assert again.exit_code == 2 and "exists" in again.output
     resumed = CliRunner().invoke(app, ["identify", *map(str, runs), "--init", str(init), "--fit", str(fit),
-                                       "--out", str(out), "--resume", "--force"])
+                                       "--out", str(out), "--resume", "--force", "--json", "-"])
     assert resumed.exit_code == 0, resumed.output
     assert load_params(out) == fitted
+    # --json -: the numbers alone on standard output (the table on stderr), as in identify.json
+    piped = json.loads(resumed.stdout)
+    assert piped["parameters"] == summary["parameters"] and "best F_O" not in resumed.stdout
+    assert "best F_O" in resumed.stderr or "parameter" in resumed.stderr
+    assert summary["software"] == piped["software"] and summary["software"]["pendulum_rig"]
 
 
 def test_identify_refuses_bad_inputs_with_one_line(files, tmp_path):
