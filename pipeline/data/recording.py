@@ -26,6 +26,7 @@ import csv
 import dataclasses
 import hashlib
 import io
+import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -834,7 +835,7 @@ def _read_csv(csv_path: Path, sample_rate_hz: float | None, run_notes: RunNotes)
     if sample_rate_hz is None:
         sample_rate_hz = 1.0 / float(np.median(np.diff(columns["time_s"])))
     meta = RecordingMeta(source="import", sample_rate_hz=sample_rate_hz,
-                         config=f'[import]\nfile = "{csv_path.name}"\n', import_source=csv_path.name,
+                         config=f'[import]\nfile = {json.dumps(csv_path.name)}\n', import_source=csv_path.name,
                          import_sha256=digest.hexdigest()).with_notes(run_notes)
     try:
         return Recording(meta=meta, **columns)

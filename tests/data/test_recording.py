@@ -796,6 +796,15 @@ def test_import_records_the_file_name_and_the_sha256_of_its_bytes(tmp_path):
     assert again.meta.notes == RunNotes()
 
 
+def test_import_keeps_any_file_name_as_valid_toml(tmp_path):
+    import tomllib
+
+    name = 'run "7" \\ ünïcode.csv'
+    (tmp_path / name).write_text("time_s,theta_rad,phi_rad,voltage_V\n0,0,0.5,-8\n0.002,0.1,0.25,-8\n")
+    meta = import_csv(tmp_path / name).meta
+    assert tomllib.loads(meta.config)["import"]["file"] == name == meta.import_source
+
+
 def test_import_hashes_a_file_larger_than_its_read_buffer(tmp_path):
     rec = random_recording(n=40_000, seed=8, counts=False)  # several MB: many reads through the hash
     export_csv(rec, tmp_path / "big.csv")
