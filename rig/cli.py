@@ -928,15 +928,28 @@ def _one_line(text: str, width: int = 100) -> str:
 
 @app.command("info")
 @user_errors
-def info_cmd(recording: Path = typer.Argument(..., help="HDF5 recording to describe.")):
+def info_cmd(
+    recording: Path = typer.Argument(..., help="HDF5 recording to describe."),
+    json_path: Path = typer.Option(None, "--json", help="Write the metadata as JSON (every field, as recorded)"
+                                   + JSON_HELP),
+    force: bool = flag("--force", help="Overwrite an existing JSON file."),
+):
     """What a recording holds: status, duration, rate, encoders, profile, metadata, lost frames and CRC failures."""
+    import dataclasses
     import tomllib
 
     from pipeline.data.recording import read_recording
+    from pipeline.data.reports import write_json
 
+    _refuse_existing([json_path], force)
     rec = read_recording(recording)
     m = rec.meta
     duration = float(rec.time_s[-1] - rec.time_s[0]) if len(rec) else 0.0
+    if json_path is not None:
+        write_json(json_path, {"file": str(recording), "samples": len(rec), "duration_s": duration,
+                               "raw_counts": rec.theta_counts is not None, "meta": dataclasses.asdict(m)}, force)
+        if str(json_path) == "-":
+            return
     rows = [
         ("status", m.status),
         ("source", m.source),

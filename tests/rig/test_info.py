@@ -40,3 +40,15 @@ def test_info_tells_what_a_recording_holds(tmp_path):
                   'kind = "step" u0_V = -9.5', "25 lost in 3 gaps, 7 CRC failures",
                   "/lab/rig.toml (from $RIG_CONFIG)", f"pendulum-rig {software_version()}", "numpy"):
         assert words in r.stdout, (words, r.stdout)
+    # --json -: every field as recorded, on standard output alone
+    import json
+
+    d = json.loads(rig(tmp_path, "info", path, "--json", "-").stdout)
+    assert (d["samples"], d["raw_counts"], d["meta"]["status"]) == (3125, True, "disconnected")
+    assert d["meta"]["stats"] == {"frames": 3100, "crc_failures": 7, "lost_frames": 25, "gaps": 3}
+    assert d["meta"]["encoder"] == {"theta_counts_per_rev": 4000, "phi_counts_per_rev": 2000}
+    assert d["software"]["pendulum_rig"] == software_version()
+    assert rig(tmp_path, "info", path, "--json", tmp_path / "i.json").returncode == 0
+    assert json.loads((tmp_path / "i.json").read_text())["meta"] == d["meta"]
+    again = rig(tmp_path, "info", path, "--json", tmp_path / "i.json")
+    assert again.returncode == 2 and "--force" in again.stderr
