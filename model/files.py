@@ -134,24 +134,42 @@ def parse_toml(text: str, source=None) -> dict:
         raise RigError(f"not valid TOML: {exc}", path=source) from None
 
 
-def read_toml(path, what: str = "file") -> dict:
-    """Read a TOML file; RigError if it is missing, not a file, not UTF-8 or not valid TOML.
+def read_text(path, what: str = "file", kind: str = "text") -> str:
+    """Read a UTF-8 text file; RigError if it is missing, a directory, unreadable or not UTF-8.
 
-    ``what`` names the file in "no such ..." (``"parameter file"``, ``"fit config"``).
+    ``what`` names the file in "no such ..." (``"parameter file"``); ``kind``
+    the format expected, in the messages (``"TOML"``, ``"JSON"``).
     """
     try:
         raw = Path(path).read_bytes()
     except FileNotFoundError:
         raise RigError(f"no such {what}", path=path) from None
     except IsADirectoryError:
-        raise RigError("is a directory, not a TOML file", path=path) from None
+        raise RigError(f"is a directory, not a {kind} file", path=path) from None
     except OSError as exc:
         raise RigError(f"cannot read: {exc.strerror or exc}", path=path) from None
     try:
-        text = raw.decode("utf-8")
+        return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise RigError(f"not a text file in UTF-8 (byte {exc.start}); is it TOML?", path=path) from None
-    return parse_toml(text, path)
+        raise RigError(f"not a text file in UTF-8 (byte {exc.start}); is it {kind}?", path=path) from None
+
+
+def read_toml(path, what: str = "file") -> dict:
+    """Read a TOML file; RigError if it is missing, not a file, not UTF-8 or not valid TOML.
+
+    ``what`` names the file in "no such ..." (``"parameter file"``, ``"fit config"``).
+    """
+    return parse_toml(read_text(path, what, "TOML"), path)
+
+
+def read_json(path, what: str = "file") -> Any:
+    """Read a JSON file; RigError if it is missing, not a file, not UTF-8 or not valid JSON."""
+    import json
+
+    try:
+        return json.loads(read_text(path, what, "JSON"))
+    except json.JSONDecodeError as exc:
+        raise RigError(f"not valid JSON: {exc}", path=path) from None
 
 
 Check = tuple[Callable[[Any], bool], str]

@@ -516,6 +516,104 @@ def diagnose_cmd(
         f"extended parameter set: {data['params_file']} ({_duration(time.perf_counter() - t0)})")
 
 
+@app.command("design")
+@user_errors
+def design_cmd(
+    runs: list[Path] = typer.Argument(..., help="The recordings (HDF5) so far, e.g. the paper's three runs."),
+    params: Path = typer.Option(None, "--params", help="The model fitted to them (TOML, e.g. rig identify's); "
+                                "default: the paper's values."),
+    report: Path = typer.Option(None, "--report", help="A diagnosis's report.json: propose the run that tells its "
+                                "tied candidates apart (or its two best)."),
+    target: str = typer.Option(None, "--target", help="Parameters to pin, comma-separated (e.g. I_b): propose the "
+                               "run after which their standard errors are smallest. Default without --report: "
+                               "those the runs do not determine."),
+    duration: float = typer.Option(60.0, "--duration", help="Length of the proposed run in s (after the lead-in)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="Rig config whose limits bound the profile "
+                                          "(voltage range, slew rate); default as for acquire, else the template."),
+    fit: Path = typer.Option(None, "--fit", help=FIT_HELP),
+    families: str = typer.Option(None, "--families", help="Profile families to search, comma-separated (step, "
+                                 "two-levels, ramp, levels, sine); default: all."),
+    budget: int = typer.Option(16, "--budget", min=3, help="Profiles evaluated per family at most."),
+    out: Path = typer.Option(..., "--out", help="Profile TOML to write (rig acquire --profile takes it)."),
+    json_path: Path = typer.Option(None, "--json", help="The numbers; default: OUT with .json" + JSON_HELP),
+    plot: Path = typer.Option(None, "--plot", help="The figure; default: OUT with .png."),
+    force: bool = flag("--force", help="Overwrite existing outputs."),
+):
+    """Propose the next run: the profile that tells competing models apart, or pins parameters."""
+    import tomllib
+
+    from model.files import read_json, write_text
+    from pipeline.data.figures import save_figure
+    from pipeline.data.reports import write_json
+    from pipeline.data.runs import load_runs
+    from pipeline.design import (Limits, Model, competitors_from_report, design_discrimination, design_json,
+                                 design_precision, profile_toml)
+    from pipeline.design.criteria import old_information
+    from pipeline.design.plots import plot_design
+    from rig.config import load_rig_config
+    from rig.config_lookup import find_rig_config
+
+    json_path = json_path if json_path is not None else out.with_suffix(".json")
+    plot = plot if plot is not None else out.with_suffix(".png")
+    say = _say_for(json_path)
+    _refuse_existing([out, json_path, plot], force)
+    if report is not None and target is not None:
+        raise RigError("give --report (to tell models apart) or --target (to pin parameters), not both",
+                       field="--target")
+    choice = find_rig_config(config, template_allowed=True)
+    rig_cfg = load_rig_config(choice.path)
+    cfg = _fit_config_option(fit, None)
+    recordings = load_runs(runs, cfg)
+    finals = [r.profile.u_V[-1] for r in recordings if r.profile.u_V[-1] != 0]
+    sign = -1.0 if not finals or sum(finals) < 0 else 1.0
+    limits = Limits(rig_cfg.supply.u_min_V, rig_cfg.supply.u_max_V, rig_cfg.supply.slew_V_per_s, duration, sign)
+    say(f"limits from {choice.describe()}: {limits.u_min_V:g} .. {limits.u_max_V:g} V, "
+        f"{limits.slew_V_per_s:g} V/s; {duration:g} s")
+    start = load_params_option(params)
+    names = [f.strip() for f in families.split(",")] if families else None
+    t0 = time.perf_counter()
+    progress = lambda text: say(f"[{_duration(time.perf_counter() - t0)}] {text}")  # noqa: E731
+    if report is not None:
+        data = read_json(report, "diagnosis report")
+        models = competitors_from_report(data, start, cfg, str(report))
+        say("telling apart: " + ", ".join(m.name for m in models))
+        result = design_discrimination(recordings, models, cfg, limits, families=names, budget=budget,
+                                       progress=progress)
+        say(f"proposed: {result.description}; smallest separation z = {result.score:.3g} noise scatters "
+            f"(reference, {result.reference_description}: {result.reference_score:.3g})")
+        for s in result.separations:
+            say(f"  {s.truth} true, {s.rival} refitted: z = {s.z:.3g} (leftover {s.leftover:.3g} rad of "
+                f"{s.raw:.3g} before its refit; noise {s.noise:.3g} +- {s.noise_sd:.3g} rad)")
+    else:
+        model = Model("fitted", start, cfg)
+        if target is not None:
+            targets = [t.strip() for t in target.split(",") if t.strip()]
+        else:
+            info = old_information(recordings, model)
+            rel = [abs(se / v) if v else float("inf") for se, v in zip(info.se_si, cfg.space(start).values_at(info.x))]
+            targets = [n for n, r in zip(info.names, rel) if 1.96 * r > cfg.rse_limit]
+            if not targets:
+                raise RigError("the runs determine every fitted parameter: give --target or --report",
+                               field="--target")
+            say("not determined by the runs: " + ", ".join(targets))
+        result = design_precision(recordings, model, targets, cfg, limits, families=names, budget=budget,
+                                  progress=progress)
+        say(f"proposed: {result.description}")
+        for n, v, b, a in zip(result.precision.names, result.precision.values, result.precision.se_before,
+                              result.precision.se_after):
+            say(f"  {n} = {v:.4g}: standard error {b:.3g} now, {a:.3g} with the proposed run "
+                f"({abs(b / v):.1%} -> {abs(a / v):.1%} of its value)")
+    header = (f"Designed by pendulum-rig from {', '.join(p.name for p in runs)}; limits of {choice.path}")
+    write_text(out, profile_toml(result, header), force)
+    say(f"wrote {out} (rig acquire --profile {out} --duration {duration:g})")
+    save_figure(plot_design(result), plot, force)
+    say(f"wrote {plot}")
+    write_json(json_path, {**design_json(result), "runs": [str(p) for p in runs],
+                           "rig_config": str(choice.path)}, force)
+    say(f"wrote {json_path} ({_duration(time.perf_counter() - t0)})")
+    tomllib.loads(out.read_text(encoding="utf-8"))  # what acquire will read
+
+
 @app.command("demo")
 @user_errors
 def demo_cmd(

@@ -17,7 +17,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("model", "pipeline", "rig")
-PIPELINE_ORDER = ("data", "fit", "dynamics", "diagnosis")  # compare (dynamics) sets a run beside its fit
+PIPELINE_ORDER = ("data", "fit", "dynamics", "diagnosis", "design")  # compare (dynamics) sets a run beside its fit
 
 
 def _modules() -> dict[str, Path]:

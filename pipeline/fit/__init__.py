@@ -15,7 +15,7 @@ _WHERE = {
               "from_scaled", "scaled_bounds", "ParameterSpace"),
     "objective": ("Objective", "EvalStats", "ObjectiveValue", "objective_of_series", "run_integral", "combine",
                   "trapezoid_weights", "point_residuals"),
-    "least_squares": ("trust_region", "LeastSquares", "residual_covariance", "standard_errors",
+    "least_squares": ("trust_region", "forward_jacobian", "LeastSquares", "residual_covariance", "standard_errors",
                       "integrated_autocorrelation"),
     # not bootstrap_restart() nor identify() themselves: a package attribute named like a submodule becomes the
     # module once that is imported; use ``from pipeline.fit.identify import identify``

@@ -23,7 +23,7 @@ import numpy as np
 from model.errors import RigError
 from pipeline.fit.objective import Objective
 
-__all__ = ["FAILED_RESIDUAL", "LeastSquares", "trust_region", "residual_covariance", "standard_errors",
+__all__ = ["forward_jacobian", "FAILED_RESIDUAL", "LeastSquares", "trust_region", "residual_covariance", "standard_errors",
            "integrated_autocorrelation"]
 
 FAILED_RESIDUAL = 1e3
@@ -124,6 +124,23 @@ def trust_region(objective: Objective, x, max_evaluations: int, *, differences: 
                         jacobian=J, jacobian_r=r_J)
 
 
+def forward_jacobian(objective: Objective, x) -> tuple[np.ndarray, np.ndarray] | None:
+    """(J, r): the residual vector r(x) and dr/dx by forward differences (step ``config.sens_step``).
+
+    One batch of n + 1 residual vectors on all cores; backwards at an upper
+    bound. None if any simulation failed.
+    """
+    x = np.asarray(x, dtype=float)
+    _, hi = objective.bounds
+    h = objective.config.sens_step
+    steps = np.where(x + h <= hi, h, -h)
+    vecs = objective.residual_vectors([x] + [x + steps[k] * np.eye(x.size)[k] for k in range(x.size)])
+    if any(v is None for v in vecs):
+        return None
+    r0 = vecs[0]
+    return np.column_stack([(v - r0) / steps[k] for k, v in enumerate(vecs[1:])]), r0
+
+
 # ---------------------------------------------------------------------------
 # the covariance of a least-squares fit
 
@@ -148,7 +165,7 @@ def integrated_autocorrelation(r, c: float = 5.0) -> float:
     return float(max(1.0, taus[m]))
 
 
-def residual_covariance(J, r, blocks: Sequence[slice]):
+def residual_covariance(J, r, blocks: Sequence[slice], block_noise=None):
     """Covariance of a least-squares fit x from its Jacobian J = dr/dx and residual r at the minimum.
 
     The residual is taken as noise, correlated along each block (a run's phi
@@ -161,21 +178,27 @@ def residual_covariance(J, r, blocks: Sequence[slice]):
     direction the residual does not feel at all (s = 0) gets an infinite
     variance instead of being dropped as a pseudo-inverse would.
 
+    ``block_noise``: for each block None (estimated from r, as above) or the
+    (variance per point, tau) it is known to have: a run not yet recorded,
+    whose noise is that of the runs that were (``pipeline.design``).
+
     Returns (cov, singular values, V, standard error along each column of V,
     tau of each block, n_eff).
     """
     J = np.asarray(J, dtype=float)
     r = np.asarray(r, dtype=float)
     n = J.shape[1]
-    taus = np.array([integrated_autocorrelation(r[b]) for b in blocks])
+    given = list(block_noise) if block_noise is not None else [None] * len(blocks)
+    taus = np.array([integrated_autocorrelation(r[b]) if g is None else float(g[1]) for b, g in zip(blocks, given)])
+    variances = [float(r[b] @ r[b]) / r[b].size if g is None else float(g[0]) for b, g in zip(blocks, given)]
     U, svals, vt = np.linalg.svd(J, full_matrices=False)
     V = vt.T
     n_eff = float(sum(r[b].size / tau for b, tau in zip(blocks, taus)))
     dof = n_eff / max(n_eff - n, 1.0)
     C = np.zeros((n, n))
-    for b, tau in zip(blocks, taus):
-        rb, Ub = r[b], U[b]
-        C += dof * (rb @ rb) / rb.size * tau * (Ub.T @ Ub)
+    for b, tau, var in zip(blocks, taus, variances):
+        Ub = U[b]
+        C += dof * var * tau * (Ub.T @ Ub)
     flat = ~(svals > 0)
     s_inv = np.where(flat, 0.0, 1.0 / np.where(flat, 1.0, svals))
     core = s_inv[:, None] * C * s_inv[None, :]

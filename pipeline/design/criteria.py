@@ -1,0 +1,210 @@
+"""How good a run would be: the separation of competing models, or the standard errors it leaves.
+
+Both criteria work in the units of F_O's integral (Eq. 8 unnormalised: I in
+rad, summed over runs) so that the runs already recorded and the one proposed
+weigh by their length, as in a fit over all of them.
+
+- :func:`separation`: a rival model B fitted to the runs so far, against the
+  motion the truth A predicts on the new run. B may refit its parameters to
+  the new run, at the cost the old runs charge for moving them (their
+  Gauss-Newton Hessian H_old): what is left, min_d |r + J d|^2 + d' H_old d,
+  is what B cannot absorb. It is given in units of the standard deviation of
+  the noise's own integral on that run (the scatter of F_O between noise
+  draws, as the diagnosis's z): a separation of z = 10 is ten times what the
+  noise alone scatters by.
+- :func:`precision`: the standard errors of target parameters after the
+  new run: the covariance a fit over old and new runs would report
+  (``pipeline.fit.least_squares.residual_covariance``, residual
+  autocorrelation included), the new run's residual its predicted noise.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from model.errors import RigError
+from model.params import Params
+from pipeline.data.runs import Run
+from pipeline.design.prediction import Prediction
+from pipeline.fit.config import FitConfig
+from pipeline.fit.least_squares import (forward_jacobian, integrated_autocorrelation, residual_covariance,
+                                        standard_errors)
+from pipeline.fit.objective import Objective, point_residuals
+
+__all__ = ["Model", "OldInformation", "old_information", "Separation", "separation", "Precision", "precision",
+           "absorbed_leftover"]
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A competing explanation: its name, its parameter set and the fit config it is refitted in."""
+
+    name: str
+    params: Params
+    config: FitConfig
+
+
+@dataclass(frozen=True, eq=False)
+class OldInformation:
+    """What the runs so far say about a model's parameters (Jacobian and residual of F_O at its point)."""
+
+    model: Model
+    x: np.ndarray             # the model's point in its scaled space (0: its parameter set)
+    jacobian: np.ndarray      # dr/dx of the runs' residual vector (F_O = |r|^2)
+    residual: np.ndarray      # r at x
+    length_rad: float         # sum of the runs' lengths L (F_O's denominator)
+    blocks: tuple[slice, ...]  # one per run and channel (phi, omega_f), for the autocorrelation
+    se_x: np.ndarray          # standard errors in x from the old runs (inf: not determined)
+    se_si: np.ndarray         # the same in SI units
+    names: tuple[str, ...]
+
+    @property
+    def hessian(self) -> np.ndarray:
+        """J' J L: the Gauss-Newton Hessian of the runs' integral (rad per unit of x squared)."""
+        return (self.jacobian.T @ self.jacobian) * self.length_rad
+
+
+def old_information(runs: Sequence[Run], model: Model) -> OldInformation:
+    """The Jacobian, residual and standard errors of ``model`` on the recorded ``runs``."""
+    obj = Objective(runs, model.config, model.params)
+    x = obj.x0
+    got = forward_jacobian(obj, x)
+    if got is None:
+        raise RigError(f"the simulation of model {model.name!r} fails next to its parameter set", field="params")
+    J, r = got
+    se_x, se_si = standard_errors(obj, x, J, r)
+    return OldInformation(model, x, J, r, float(obj.lengths.sum()), tuple(sl for _, _, sl in obj.residual_layout()),
+                          np.asarray(se_x), np.asarray(se_si), tuple(obj.names))
+
+
+def absorbed_leftover(J: np.ndarray, r: np.ndarray, H_old: np.ndarray) -> float:
+    """min over d of |r + J d|^2 + d' H_old d: the part of r a refit at the old runs' cost cannot absorb."""
+    A = J.T @ J + H_old
+    g = J.T @ r
+    d = -np.linalg.lstsq(A, g, rcond=1e-13)[0]
+    return max(float(r @ r + g @ d), 0.0)
+
+
+@dataclass(frozen=True)
+class Separation:
+    """A rival against the truth on the new run: systematic F_O integral left after its refit, in rad."""
+
+    truth: str
+    rival: str
+    raw: float             # the rival's integral against the truth's motion, before any refit, rad
+    leftover: float        # after the refit, rad
+    noise_sd: float        # standard deviation of the noise's integral on the run, rad
+    noise: float           # the noise's integral itself (its mean), rad
+
+    @property
+    def z(self) -> float:
+        """The leftover in units of the noise's scatter (the diagnosis's z)."""
+        return self.leftover / self.noise_sd if self.noise_sd > 0 else math.nan
+
+
+def separation(truth: Prediction, truth_name: str, rival: OldInformation, config: FitConfig) -> Separation | None:
+    """How far the rival stays from the truth's predicted run after refitting (None: its simulation fails)."""
+    obj = Objective([truth.run], rival.model.config, rival.model.params)
+    got = forward_jacobian(obj, rival.x)
+    if got is None:
+        return None
+    J, r = got
+    scale = math.sqrt(float(obj.lengths.sum()))  # |r|^2 = F_O on this run; times its length: the integral
+    J, r = J * scale, r * scale
+    noise, sd = noise_integral(truth, config)
+    return Separation(truth_name, rival.model.name, float(r @ r), absorbed_leftover(J, r, rival.hessian), sd, noise)
+
+
+BLOCKS_PER_TURN = 8   # the noise's scatter from blocks of an eighth of a crank turn: short runs have few turns
+
+
+def noise_integral(pred: Prediction, config: FitConfig) -> tuple[float, float]:
+    """The noise's integral on a predicted run (rad) and its standard deviation between noise draws.
+
+    As ``pipeline.diagnosis.noise.noise_objective`` (integral units, not per
+    length), from blocks of 1/BLOCKS_PER_TURN of a turn with their
+    autocorrelation taken into account, so that a run of a few turns has a
+    scatter too.
+    """
+    point = point_residuals(pred.measured, pred.clean, config.w_phi, config.w_omega)
+    n = max(1, int(round(2 * math.pi / pred.clean.step_rad / BLOCKS_PER_TURN)))
+    m = len(point) // n
+    if m < 4:
+        return float(point.sum()), math.nan
+    blocks = point[: m * n].reshape(m, n).sum(axis=1)
+    var = float(np.var(blocks, ddof=1)) * m * integrated_autocorrelation(blocks)
+    return float(point.sum()), math.sqrt(var)
+
+
+@dataclass(frozen=True)
+class Precision:
+    """Standard errors of the targets (SI) from the runs so far and with the proposed run added."""
+
+    names: tuple[str, ...]
+    values: tuple[float, ...]
+    se_before: tuple[float, ...]
+    se_after: tuple[float, ...]
+
+    @property
+    def relative_after(self) -> np.ndarray:
+        return np.abs(np.array(self.se_after) / np.array(self.values))
+
+    @property
+    def relative_before(self) -> np.ndarray:
+        return np.abs(np.array(self.se_before) / np.array(self.values))
+
+
+def _block_noise(r_block: np.ndarray) -> tuple[float, float]:
+    return float(r_block @ r_block) / r_block.size, integrated_autocorrelation(r_block)
+
+
+def _old_noise(info: OldInformation, a: float) -> list[tuple[float, float]]:
+    """(variance per point, tau) of each old block, its residual scaled by a."""
+    return [_block_noise(info.residual[sl] * a) for sl in info.blocks]
+
+
+def _new_noise(info: OldInformation, a: float, obj: Objective) -> list[tuple[float, float]]:
+    """The new run's blocks: as noisy as the old runs' of the same channel (their mean; same grid step).
+
+    Its own predicted residual is one draw of quantisation and white noise,
+    whose variance in a block can be far too small (a periodic motion's
+    quantisation error is not random), and would make the run look exact.
+    """
+    old = _old_noise(info, a)
+    by_channel = {}
+    for k, (var, tau) in enumerate(old):
+        by_channel.setdefault(k % 2, []).append((var, tau))  # blocks alternate phi, omega_f (residual_layout)
+    mean = {c: (float(np.mean([v for v, _ in vs])), float(np.mean([t for _, t in vs]))) for c, vs in by_channel.items()}
+    return [mean[k % 2] for k in range(len(obj.residual_layout()))]
+
+
+def precision(new: Prediction, info: OldInformation, targets: Sequence[str]) -> Precision | None:
+    """The targets' standard errors before and after the new run (None: the simulation fails next to it).
+
+    After: the covariance a fit over the old runs and the new one would
+    report (``residual_covariance``: the sandwich with the residual's
+    autocorrelation), the new run's noise per point and correlation time
+    those of the old runs (:func:`_new_noise`).
+    """
+    model = info.model
+    obj = Objective([new.noisy_run], model.config, model.params)
+    got = forward_jacobian(obj, info.x)
+    if got is None:
+        return None
+    J_new, r_new = got
+    L_new = float(obj.lengths.sum())
+    total = info.length_rad + L_new
+    a, b = math.sqrt(info.length_rad / total), math.sqrt(L_new / total)  # F_O over all the runs: one denominator
+    J = np.vstack([info.jacobian * a, J_new * b])
+    r = np.concatenate([info.residual * a, r_new * b])
+    n_old = info.residual.size
+    blocks = list(info.blocks) + [slice(sl.start + n_old, sl.stop + n_old) for _, _, sl in obj.residual_layout()]
+    cov = residual_covariance(J, r, blocks, _old_noise(info, a) + _new_noise(info, a, obj))[0]
+    _, se_si = obj.space.standard_errors(info.x, cov)
+    values = obj.values_at(info.x)
+    idx = [info.names.index(t) for t in targets]
+    return Precision(tuple(targets), tuple(float(values[i]) for i in idx),
+                     tuple(float(info.se_si[i]) for i in idx), tuple(float(np.asarray(se_si)[i]) for i in idx))

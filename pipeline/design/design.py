@@ -1,0 +1,260 @@
+"""The next run: the profile that best tells competing models apart, or best pins target parameters.
+
+- :func:`design_discrimination`: competing models (the diagnosis's tied
+  candidates) fitted to the runs so far; the profile that maximises the
+  smallest separation between any truth and any rival after the rival's
+  refit, in units of the noise's scatter (``criteria.separation``).
+- :func:`design_precision`: one model; the profile that minimises the sum of
+  the targets' squared relative standard errors after the run (A-optimal on
+  relative errors, ``criteria.precision``).
+
+Both search the families of ``families.FAMILIES`` within the rig's limits
+(``search.search``), and compare the result with a reference run: one more
+step at the mean voltage of the runs so far, of the same duration.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from model.errors import RigError
+from model.params import Params
+from model.voltage import VoltageProfile
+from pipeline.data.runs import Run
+from pipeline.design.criteria import (Model, OldInformation, Precision, Separation, old_information, precision,
+                                      separation)
+from pipeline.design.families import FAMILIES, Family, Limits, slew_limited
+from pipeline.design.prediction import NoiseModel, noise_model, predict
+from pipeline.design.profile_search import FAILED, SearchResult, search
+from pipeline.fit.config import FitConfig
+
+__all__ = ["Design", "design_discrimination", "design_precision", "reference_profile", "design_json",
+           "profile_toml", "competitors_from_report"]
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """A proposed run and what it is predicted to give, beside the reference run's."""
+
+    goal: str                              # "discriminate" or "determine"
+    family: str
+    description: str
+    profile: VoltageProfile
+    duration_s: float
+    score: float                           # the criterion (larger is better)
+    reference_description: str
+    reference_score: float
+    separations: tuple[Separation, ...] = ()          # discriminate: every ordered (truth, rival) pair
+    reference_separations: tuple[Separation, ...] = ()
+    precision: Precision | None = None                # determine
+    reference_precision: Precision | None = None
+    search: SearchResult | None = None
+    predictions: dict = field(default_factory=dict)   # model name -> Prediction under the proposed profile
+    noise: NoiseModel | None = None
+    seconds: float = 0.0
+
+    @property
+    def min_z(self) -> float:
+        """The smallest separation of any pair, in units of the noise's scatter (discriminate)."""
+        return min((s.z for s in self.separations), default=math.nan)
+
+
+def reference_profile(runs: Sequence[Run], limits: Limits) -> tuple[VoltageProfile, str]:
+    """One more step at the mean of the runs' final voltages (V), clipped to the limits: the plain next run."""
+    finals = [r.profile.u_V[-1] for r in runs if abs(r.profile.u_V[-1]) > 0]
+    u = float(np.mean(finals)) if finals else limits.volts(0.5)
+    u = min(max(u, limits.u_min_V), limits.u_max_V)
+    return slew_limited([0.0], [u], limits.slew_V_per_s), f"a step to {u:.2f} V (the runs' mean)"
+
+
+def _families(names: Sequence[str] | None) -> list[Family]:
+    if not names:
+        return list(FAMILIES)
+    from pipeline.design.families import family_by_name
+
+    return [family_by_name(n) for n in names]
+
+
+def _separations(profile: VoltageProfile, infos: Sequence[OldInformation], limits: Limits, config: FitConfig,
+                 noise: NoiseModel) -> tuple[tuple[Separation, ...] | None, dict]:
+    preds = {}
+    for info in infos:
+        p = predict(info.model.params, profile, limits.duration_s, config, noise)
+        if p is None:
+            return None, {}
+        preds[info.model.name] = p
+    out = []
+    for truth in infos:
+        for rival in infos:
+            if rival is truth:
+                continue
+            s = separation(preds[truth.model.name], truth.model.name, rival, config)
+            if s is None:
+                return None, {}
+            out.append(s)
+    return tuple(out), preds
+
+
+def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: FitConfig, limits: Limits, *,
+                          families: Sequence[str] | None = None, budget: int = 20,
+                          progress: Callable[[str], None] | None = None) -> Design:
+    """The profile that best separates every pair of ``models`` (each fitted to ``runs``)."""
+    if len(models) < 2:
+        raise RigError("discriminating needs two models at least", field="--report")
+    t0 = time.perf_counter()
+    say = progress or (lambda text: None)
+    say(f"the noise of {runs[0].source or 'the first run'}, and what the runs so far fix of each model")
+    noise = noise_model(runs[0], config, models[0].params)
+    infos = [old_information(runs, m) for m in models]
+
+    def score(profile):
+        seps, _ = _separations(profile, infos, limits, config, noise)
+        return FAILED if seps is None else min(s.z for s in seps)
+
+    ref_profile, ref_words = reference_profile(runs, limits)
+    ref_seps, _ = _separations(ref_profile, infos, limits, config, noise)
+    say(f"reference ({ref_words}): smallest separation z = "
+        f"{min(s.z for s in ref_seps) if ref_seps else math.nan:.3g}")
+    found = search(score, _families(families), limits, budget, say)
+    seps, preds = _separations(found.profile, infos, limits, config, noise)
+    return Design("discriminate", found.family.name, found.family.describe(np.array(found.z), limits),
+                  found.profile, limits.duration_s, found.score, ref_words,
+                  min(s.z for s in ref_seps) if ref_seps else math.nan, separations=seps or (),
+                  reference_separations=ref_seps or (), search=found, predictions=preds, noise=noise,
+                  seconds=time.perf_counter() - t0)
+
+
+def _precision_score(p: Precision | None) -> float:
+    if p is None:
+        return FAILED
+    rel = p.relative_after
+    return -float(np.log10(np.sum(rel ** 2))) if np.all(np.isfinite(rel)) else FAILED
+
+
+def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], config: FitConfig, limits: Limits,
+                     *, families: Sequence[str] | None = None, budget: int = 20,
+                     progress: Callable[[str], None] | None = None) -> Design:
+    """The profile after which the targets' relative standard errors are smallest (A-optimal)."""
+    t0 = time.perf_counter()
+    say = progress or (lambda text: None)
+    info = old_information(runs, model)
+    unknown = [t for t in targets if t not in info.names]
+    if unknown:
+        raise RigError(f"not fitted: {', '.join(unknown)} (fitted: {', '.join(info.names)})", field="--target")
+    noise = noise_model(runs[0], config, model.params)
+
+    def evaluate(profile):
+        pred = predict(model.params, profile, limits.duration_s, config, noise)
+        return (None, None) if pred is None else (precision(pred, info, targets), pred)
+
+    ref_profile, ref_words = reference_profile(runs, limits)
+    ref, _ = evaluate(ref_profile)
+    say(f"reference ({ref_words}): " + _se_words(ref))
+    found = search(lambda prof: _precision_score(evaluate(prof)[0]), _families(families), limits, budget, say)
+    best, pred = evaluate(found.profile)
+    return Design("determine", found.family.name, found.family.describe(np.array(found.z), limits), found.profile,
+                  limits.duration_s, found.score, ref_words, _precision_score(ref), precision=best,
+                  reference_precision=ref, search=found, predictions={model.name: pred} if pred else {},
+                  noise=noise, seconds=time.perf_counter() - t0)
+
+
+def _se_words(p: Precision | None) -> str:
+    if p is None:
+        return "the simulation fails"
+    return "; ".join(f"{n}: {b:.3g} -> {a:.3g} ({a / abs(v):.2%} of its value)"
+                     for n, v, b, a in zip(p.names, p.values, p.se_before, p.se_after))
+
+
+# ------------------------------------------------------------------ output
+
+
+def profile_toml(design: Design, header: str = "") -> str:
+    """The proposed profile as a TOML file that ``rig acquire --profile`` takes (a table of knots, s and V)."""
+    lines = [f"# {line}" for line in header.splitlines()] if header else []
+    lines += [f"# {design.goal}: {design.description} ({design.family}), {design.duration_s:g} s",
+              'kind = "table"',
+              "t_s = [" + ", ".join(f"{t:.6g}" for t in design.profile.t_s) + "]   # s after the lead-in",
+              "u_V = [" + ", ".join(f"{u:.6g}" for u in design.profile.u_V) + "]   # V at the motor",
+              f"before_V = {design.profile.before_V:g}   # V"]
+    return "\n".join(lines) + "\n"
+
+
+def _sep_json(s: Separation) -> dict:
+    return dict(truth=s.truth, rival=s.rival, raw_rad=s.raw, leftover_rad=s.leftover, noise_rad=s.noise,
+                noise_sd_rad=s.noise_sd, z=s.z)
+
+
+def _prec_json(p: Precision | None) -> list | None:
+    if p is None:
+        return None
+    return [dict(name=n, value=v, se_before=b, se_after=a, relative_before=abs(b / v), relative_after=abs(a / v))
+            for n, v, b, a in zip(p.names, p.values, p.se_before, p.se_after)]
+
+
+def design_json(design: Design) -> dict:
+    """The numbers of a design (JSON-ready; units in the key names or stated)."""
+    out = dict(goal=design.goal, family=design.family, description=design.description,
+               duration_s=design.duration_s, score=design.score, reference=design.reference_description,
+               reference_score=design.reference_score, seconds=round(design.seconds, 1),
+               profile=dict(t_s=list(design.profile.t_s), u_V=list(design.profile.u_V)))
+    if design.goal == "discriminate":
+        out["score_means"] = "the smallest separation z over (truth, rival) pairs, in units of the noise's scatter"
+        out["separations"] = [_sep_json(s) for s in design.separations]
+        out["reference_separations"] = [_sep_json(s) for s in design.reference_separations]
+    else:
+        out["score_means"] = "-log10 of the sum of the targets' squared relative standard errors after the run"
+        out["targets"] = _prec_json(design.precision)
+        out["reference_targets"] = _prec_json(design.reference_precision)
+    if design.search is not None:
+        out["evaluations"] = len(design.search.tried)
+        out["families"] = {}
+        for fam in FAMILIES:
+            t = design.search.best_of(fam.name)
+            if t is not None:
+                out["families"][fam.name] = dict(score=t.score, z=list(t.z),
+                                                 profiles_tried=sum(1 for x in design.search.tried
+                                                                    if x.family == fam.name))
+    return out
+
+
+# ------------------------------------------------------------------ from a diagnosis
+
+
+def competitors_from_report(report: dict, start: Params, config: FitConfig, source: str = "report") -> list[Model]:
+    """The models a diagnosis's report could not tell apart, each as it was fitted.
+
+    The last round's tied candidates (``ambiguous``); without a tie, its two
+    candidates of largest held-out gain. Each is the round's base model (the
+    causes named before it, with their fitted values, on ``start``) plus the
+    candidate's effect at its fitted values.
+    """
+    from pipeline.fit.space import with_values
+
+    rounds = report.get("rounds") or []
+    if not rounds:
+        raise RigError("the report has no rounds: is it a report.json of rig diagnose?", path=source,
+                       field="rounds")
+    last = rounds[-1]
+    base = start
+    names = report.get("baseline_params") or {}
+    if names:
+        base = with_values(base, list(names), list(names.values()))
+    for cause in report.get("causes") or []:
+        if cause["name"] in last.get("base_effects", []):
+            base = base.with_effect(cause["name"], **cause["params"])
+    cands = {c["name"]: c for c in last.get("candidates", [])}
+    tied = [n for n in last.get("ambiguous", []) if n in cands]
+    if len(tied) < 2:
+        ranked = sorted((c for c in cands.values() if c.get("gain") is not None), key=lambda c: -c["gain"])
+        tied = [c["name"] for c in ranked[:2]]
+    if len(tied) < 2:
+        raise RigError("fewer than two candidates with a held-out gain: nothing to tell apart", path=source,
+                       field="rounds")
+    cfg = config
+    for effect in base.effects:
+        cfg = cfg.with_effect(effect)
+    return [Model(n, base.with_effect(n, **cands[n]["params"]), cfg.with_effect(n)) for n in tied]

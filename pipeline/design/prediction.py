@@ -1,0 +1,129 @@
+"""What a model predicts the rig will record under a profile not yet run, noise included.
+
+The prediction goes through the same path as a recording: the model's motion
+read by the encoders (quantised at mid-count, after the white read noise the
+recorded runs show), then :func:`pipeline.data.runs.prepare_run` (filter,
+angle grid of Eq. 8). So a designed run is judged with the numbers the
+diagnosis will use on it once recorded.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from model.errors import RigError
+from model.params import Params
+from model.voltage import VoltageProfile
+from pipeline.data.noise import measure, recording_steps
+from pipeline.data.runs import Run, on_grid, prepare_run
+from pipeline.data.signals import AngleSeries
+from pipeline.data.simulation import simulate_recording
+from pipeline.diagnosis.noise import remeasure
+from pipeline.fit.config import FitConfig
+
+__all__ = ["NoiseModel", "noise_model", "Prediction", "predict", "predictable_seconds", "PAPER_START", "GROWTH"]
+
+PAPER_START = (-math.pi / 2, 0.0, 0.0, 0.0)
+"""The runs' start: crank at -pi/2 rad, pendulum hanging, at rest (rad, rad, rad/s, rad/s)."""
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """How the rig reads angles: encoder steps (rad, None: not quantised) after white noise (rad)."""
+
+    theta_step_rad: float | None
+    phi_step_rad: float | None
+    theta_sigma_rad: float
+    phi_sigma_rad: float
+    rate_hz: float
+
+    def read(self, theta_rad, phi_rad, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The angles as the encoders would record them."""
+        rng = np.random.default_rng(seed)
+        return (measure(theta_rad, self.theta_step_rad, self.theta_sigma_rad, rng),
+                measure(phi_rad, self.phi_step_rad, self.phi_sigma_rad, rng))
+
+
+def noise_model(run: Run, config: FitConfig, params: Params) -> NoiseModel:
+    """The noise of a recorded run: its encoder steps and the white noise that matches it under ``params``."""
+    rm = remeasure(run, config, params)
+    if rm is None:
+        raise RigError("the model's simulation of this run fails: cannot measure its noise", path=run.source,
+                       field="params")
+    steps = recording_steps(run.recording)
+    return NoiseModel(steps[0], steps[1], rm.extra_noise_rad[0], rm.extra_noise_rad[1], run.rate_hz)
+
+
+@dataclass(frozen=True, eq=False)
+class Prediction:
+    """A model's run under a profile: the clean motion as a run, and its noisy reading on the same angle grid."""
+
+    run: Run                 # the clean motion, prepared as a recording is (the rivals are fitted against it)
+    measured: AngleSeries    # the same motion read through the noise model, on run.series's grid
+    noisy_run: Run           # the noisy reading prepared as a recording: what the rig would give
+    horizon_s: float         # how long the motion stays predictable (inf: all of it); the series end there
+
+    @property
+    def clean(self) -> AngleSeries:
+        return self.run.series
+
+
+def predict(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, noise: NoiseModel, *,
+            seed: int = 0, source: str = "designed") -> Prediction | None:
+    """What the rig would record under ``profile`` for ``duration_s`` s if ``params`` were the truth.
+
+    Starts at :data:`PAPER_START`. None if the simulation fails or the crank
+    turns less than two revolutions (too little to compare).
+    """
+    try:
+        rec = simulate_recording(params, profile, duration_s, y0=PAPER_START, rate_hz=noise.rate_hz,
+                                 hide_model=True)
+        run = prepare_run(rec, config, source=source)
+    except (RigError, ValueError):
+        return None
+    if run.series.length_rad < 4 * math.pi:
+        return None
+    th, ph = noise.read(rec.theta_rad, rec.phi_rad, seed)
+    try:
+        noisy = prepare_run(replace(rec, theta_rad=th, phi_rad=ph), config, source=source)
+    except (RigError, ValueError):
+        return None
+    measured = on_grid(run, run.series, rec.time_s, th, ph, config)
+    horizon = predictable_seconds(params, profile, duration_s, config, run, noise)
+    if horizon < duration_s:
+        try:
+            cut = run.series.first_seconds(horizon)
+            run = replace(run, series=cut)
+            measured = measured.prefix(len(cut))
+            noisy = replace(noisy, series=noisy.series.first_seconds(horizon))
+        except RigError:
+            return None
+        if cut.length_rad < 4 * math.pi:
+            return None
+    return Prediction(run, measured, noisy, horizon)
+
+
+GROWTH = 2.0
+"""How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
+
+
+def predictable_seconds(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, run: Run,
+                        noise: NoiseModel) -> float:
+    """How long (s) two simulations one encoder count apart in phi_0 stay within GROWTH counts of each other.
+
+    Beyond it the motion is sensitive to its start (chaos, or a near-bifurcation
+    transient): a parameter change the size of its standard error no longer
+    changes the run in proportion, so neither a separation nor a Fisher
+    information computed along it would hold. inf: the whole run.
+    """
+    count = noise.phi_step_rad or 1e-3
+    y0 = (PAPER_START[0], PAPER_START[1] + count, PAPER_START[2], PAPER_START[3])
+    try:
+        twin = simulate_recording(params, profile, duration_s, y0=y0, rate_hz=noise.rate_hz, hide_model=True)
+    except RigError:
+        return 0.0
+    tw = on_grid(run, run.series, twin.time_s, twin.theta_rad, twin.phi_rad, config)
+    apart = np.flatnonzero(np.abs(tw.phi_rad - run.series.phi_rad) > GROWTH * count)
+    return math.inf if apart.size == 0 else float(run.series.t_s[apart[0]] - run.t0_s)

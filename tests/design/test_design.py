@@ -1,0 +1,170 @@
+"""Experiment design: profiles within the limits, the criteria on cases whose answer is known, the CLI."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from model.params import paper_params
+from model.voltage import load_profile
+from pipeline.data.recording import write_recording
+from pipeline.data.runs import prepare_run
+from pipeline.data.simulation import simulate_recording
+from pipeline.design import (FAMILIES, Limits, Model, design_precision, old_information, predict, separation,
+                             slew_limited)
+from pipeline.design.criteria import absorbed_leftover, precision
+from pipeline.design.prediction import noise_model
+from pipeline.fit.config import paper_fit_config
+from rig.cli import app
+
+P = paper_params()
+CFG = paper_fit_config()
+U0 = (-10.8, -8.0, -6.5)
+Q = 2 * math.pi / 4096
+
+
+def noisy_runs(params, duration_s, seed=0, sigma_rad=1e-4):
+    """The paper's three runs from ``params``: white noise of sigma_rad, then 4096 counts, as a rig reads."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for u in U0:
+        rec = simulate_recording(params, u, duration_s, hide_model=True)
+        th = (np.floor((rec.theta_rad + sigma_rad * rng.standard_normal(len(rec))) / Q) + 0.5) * Q
+        ph = (np.floor((rec.phi_rad + sigma_rad * rng.standard_normal(len(rec))) / Q) + 0.5) * Q
+        out.append(replace(rec, theta_rad=th, phi_rad=ph))
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return [prepare_run(r, CFG, source=f"{u}V") for r, u in zip(noisy_runs(P, 8.0), U0)]
+
+
+# ------------------------------------------------------------------ profiles
+
+
+@settings(max_examples=60, deadline=None)
+@given(family=st.sampled_from(FAMILIES), data=st.data(),
+       lim=st.builds(Limits, u_min_V=st.floats(-15, -4), u_max_V=st.floats(4, 15), slew_V_per_s=st.floats(0.5, 50),
+                     duration_s=st.floats(5, 120), sign=st.sampled_from([-1.0, 1.0])))
+def test_every_profile_of_every_family_keeps_the_limits(family, data, lim):
+    z = np.array(data.draw(st.lists(st.floats(0, 1), min_size=family.dim, max_size=family.dim)))
+    prof = family.build(z, lim)
+    assert prof.t_s[0] == 0.0 and prof.u_V[0] == 0.0 and prof.before_V == 0.0  # from rest at 0 V
+    assert lim.u_min_V - 1e-9 <= prof.min_V and prof.max_V <= lim.u_max_V + 1e-9
+    assert prof.max_slew_V_per_s() <= lim.slew_V_per_s * (1 + 1e-6)
+    u = np.array(prof.u_V[1:])
+    assert np.all(np.sign(u[u != 0]) == lim.sign)  # the crank turns the runs' way
+    assert np.all(np.abs(u) >= lim.u_floor_V - 1e-9)
+    assert family.describe(z, lim)
+
+
+def test_a_jump_becomes_a_ramp_at_the_slew_rate_and_later_knots_move_by_as_much():
+    prof = slew_limited([0.0, 5.0, 5.0], [-8.0, -8.0, -4.0], 4.0)
+    assert prof.t_s == (0.0, 2.0, 7.0, 8.0) and prof.u_V == (0.0, -8.0, -8.0, -4.0)
+
+
+def test_a_designed_profile_is_what_rig_acquire_reads(tmp_path, runs):
+    from pipeline.design import design_json, profile_toml
+
+    lim = Limits(slew_V_per_s=4.0, duration_s=8.0)
+    d = design_precision(runs, Model("paper", P, CFG), ["I_b"], CFG, lim, families=["step"], budget=3)
+    (tmp_path / "next.toml").write_text(profile_toml(d, "header line"))
+    assert load_profile(tmp_path / "next.toml") == d.profile
+    js = design_json(d)
+    assert js["targets"][0]["name"] == "I_b" and len(js["families"]["step"]["z"]) == 1
+
+
+# ------------------------------------------------------------------ criteria
+
+
+def test_the_refit_absorbs_what_its_parameters_can_reach_at_the_old_runs_cost():
+    rng = np.random.default_rng(1)
+    J = rng.standard_normal((200, 3))
+    inside = J @ np.array([0.3, -1.0, 2.0])
+    outside = rng.standard_normal(200)
+    outside -= J @ np.linalg.lstsq(J, outside, rcond=None)[0]
+    free = np.zeros((3, 3))
+    assert absorbed_leftover(J, inside, free) == pytest.approx(0.0, abs=1e-9)
+    assert absorbed_leftover(J, inside + outside, free) == pytest.approx(outside @ outside, rel=1e-9)
+    # old runs that pin the parameters hard leave the rival nothing to absorb
+    assert absorbed_leftover(J, inside, 1e12 * np.eye(3)) == pytest.approx(inside @ inside, rel=1e-6)
+
+
+def test_a_rival_that_differs_only_in_a_fitted_parameter_refits_it_away(runs):
+    # B is A with K_M 2 % off: B's own refit (K_M is fitted) takes most of the difference up; C lacks an
+    # effect A has and has no parameter for it, so C cannot
+    truth = Model("truth", P, CFG)
+    noise = noise_model(runs[0], CFG, P)
+    pred = predict(P, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise)
+    assert pred is not None and pred.clean.length_rad > 20
+    # a rival left free to refit (no cost from old runs: a zero Jacobian there) absorbs what it can reach
+    near = old_information(runs, Model("K_M off", P.replace(K_M=1.02 * P.K_M), CFG))
+    near = replace(near, jacobian=np.zeros_like(near.jacobian))
+    same = separation(pred, "truth", old_information(runs, truth), CFG)
+    moved = separation(pred, "truth", near, CFG)
+    assert same.raw < 1e-4 * moved.raw and same.z < 0.01  # itself: the integrators' tolerances apart
+    assert moved.leftover < 0.05 * moved.raw and moved.noise_sd > 0
+    lacking = P.with_effect("guide-tilt", alpha=0.02)
+    pred_tilt = predict(lacking, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise)
+    far = separation(pred_tilt, "tilted", old_information(runs, truth), CFG)
+    assert far.leftover > 0.3 * far.raw and far.z > 10
+
+
+def test_the_predicted_standard_error_is_the_one_the_recorded_run_gives(runs):
+    # the proposed run, then "recorded" (the truth simulated under it, read with new noise): the standard
+    # errors of a fit over the four runs at the truth, against the prediction made before recording it
+    model = Model("paper", P, CFG)
+    info = old_information(runs, model)
+    noise = noise_model(runs[0], CFG, P)
+    profile = slew_limited([0.0, 4.0, 4.0], [-11.0, -11.0, -5.0], 4.0)
+    pred = predict(P, profile, 8.0, CFG, noise, seed=11)
+    targets = ["I_b", "K_M", "r"]
+    predicted = precision(pred, info, targets)
+    rec = simulate_recording(P, profile, 8.0, y0=(-math.pi / 2, 0.0, 0.0, 0.0), hide_model=True)
+    rng = np.random.default_rng(99)
+    th = (np.floor((rec.theta_rad + 1e-4 * rng.standard_normal(len(rec))) / Q) + 0.5) * Q
+    ph = (np.floor((rec.phi_rad + 1e-4 * rng.standard_normal(len(rec))) / Q) + 0.5) * Q
+    recorded = prepare_run(replace(rec, theta_rad=th, phi_rad=ph), CFG, source="recorded")
+    if math.isfinite(pred.horizon_s):
+        recorded = replace(recorded, series=recorded.series.first_seconds(pred.horizon_s))
+    actual = old_information(list(runs) + [recorded], model)
+    for k, name in enumerate(targets):
+        got = actual.se_si[list(actual.names).index(name)]
+        assert predicted.se_after[k] == pytest.approx(got, rel=0.5), name
+        assert predicted.se_before[k] == info.se_si[list(info.names).index(name)]
+
+
+# ------------------------------------------------------------------ the command
+
+
+def test_rig_design_proposes_a_run_for_a_parameter_and_refuses_bad_input(tmp_path):
+    paths = []
+    for u, rec in zip(U0, noisy_runs(P, 6.0, seed=4)):
+        paths.append(write_recording(tmp_path / f"r{u}.h5", rec))
+    out = tmp_path / "next.toml"
+    args = ["design", *map(str, paths), "--target", "I_b", "--duration", "6", "--families", "step",
+            "--budget", "3", "--out", str(out)]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "I_b = " in r.output and "with the proposed run" in r.output
+    prof = load_profile(out)
+    d = json.loads(out.with_suffix(".json").read_text())
+    assert list(prof.t_s) == pytest.approx(d["profile"]["t_s"]) and d["goal"] == "determine"
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    assert d["software"]["pendulum_rig"]
+    again = CliRunner().invoke(app, args)
+    assert again.exit_code == 2 and "exists" in again.output
+    both = CliRunner().invoke(app, [*args[:-2], "--out", str(tmp_path / "b.toml"), "--report", str(out)])
+    assert both.exit_code == 2 and "not both" in both.output
+    (tmp_path / "bad.json").write_text("{not json")
+    bad = CliRunner().invoke(app, ["design", *map(str, paths), "--report", str(tmp_path / "bad.json"),
+                                   "--out", str(tmp_path / "c.toml")])
+    assert bad.exit_code == 2 and "bad.json" in bad.output and "JSON" in bad.output
+    assert not (tmp_path / "c.toml").exists()
