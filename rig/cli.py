@@ -627,12 +627,26 @@ def demo_cmd(
     max_causes: int = typer.Option(None, "--max-causes", min=1, help="Causes the diagnosis names one after another "
                                    "at most (default: as many as effects hidden, to keep the demo short; rig "
                                    "diagnose goes on until a round names none)."),
+    design: bool = flag("--design", help="The loop of experiment design instead: a tie on three runs, the run "
+                        "rig design proposes, recorded, the diagnosis on four; then a run to pin I_b."),
     force: bool = flag("--force", help="Run again over an existing demo directory."),
 ):
     """The whole story on the simulated rig: hidden effect, three runs, identification, diagnosis, report."""
     from rig.demo import run_demo
 
     t0 = time.perf_counter()
+    if design:
+        from rig.demo_design import run_design_demo
+
+        if effect is not None or max_causes is not None:
+            raise RigError("--design hides its own case (rig/demo_design.py): no --effect or --max-causes",
+                           field="--design")
+        r = run_design_demo(out, duration_s=duration, speed=speed, force=force,
+                            say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
+        typer.echo(f"hidden: {r.hidden}; three runs: {r.cause_before or 'tie ' + ' / '.join(r.ambiguous_before)}; "
+                   f"with the designed run: {r.cause_after or 'none'} ({'right' if r.right else 'wrong'}); "
+                   f"open {r.page} ({_duration(time.perf_counter() - t0)})")
+        return
     result = run_demo(out, effect=effect, seed=seed, duration_s=duration, speed=speed, rounds=rounds,
                       max_causes=max_causes, force=force,
                       say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))

@@ -238,7 +238,6 @@ def _axis(t: Table) -> EncoderAxis:
 
 def load_rig_config(path: str | Path) -> RigConfig:
     """Read and check a rig configuration TOML; RigError names the file and the key."""
-    from model.files import read_toml
 
     path = str(path)
     return rig_config_from_mapping(read_toml(path), path)

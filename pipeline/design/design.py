@@ -211,6 +211,7 @@ def design_json(design: Design) -> dict:
         out["reference_targets"] = _prec_json(design.reference_precision)
     if design.search is not None:
         out["evaluations"] = len(design.search.tried)
+        out["tried"] = [dict(family=t.family, z=list(t.z), score=t.score) for t in design.search.tried]
         out["families"] = {}
         for fam in FAMILIES:
             t = design.search.best_of(fam.name)

@@ -548,7 +548,7 @@ def _spectrum_note(spec: SpectrumSummary) -> str:
     lines = (f"spectrum: {spec.peaks_hz.size} peaks (strongest {spec.peaks_hz[0]:.3g} Hz), "
              f"broadband fraction {spec.broadband_fraction:.2f}, ")
     if spec.harmonic_n is None:
-        return lines + f"peaks not all on harmonics of f_crank/n for n <= 16 (incommensurate)"
+        return lines + "peaks not all on harmonics of f_crank/n for n <= 16 (incommensurate)"
     return lines + f"all peaks on harmonics of f_crank/{spec.harmonic_n}"
 
 

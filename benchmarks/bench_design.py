@@ -1,0 +1,133 @@
+"""Designed run against a random one: how often one more run resolves a tie between two explanations.
+
+Each case hides one effect of a near-miss pair (docs/effects.md Sect. 4: pairs
+whose angle-domain remainders look alike) at a magnitude one to three times its
+conservative detection threshold at 4096 counts (Sect. 5), in the paper's three
+runs (steps to -10.8, -8.0, -6.5 V from rest), read at 4096 counts after white
+noise of 1e-4 rad. The diagnosis, restricted to the pair, decides:
+
+- if it names a cause or nothing, the case is not ambiguous and is left out
+  (the cases are the ambiguous ones by the diagnosis's own rule, not chosen);
+- if it ties them, ``design_discrimination`` proposes a run, which is
+  "recorded" (the truth simulated under it, read the same way) and the
+  diagnosis runs again on four runs; so does a fourth run that is one more
+  step at a voltage drawn uniformly within the limits, of the same length.
+
+It prints one line per case and the share resolved correctly by each, and
+writes every case to ``--out`` (JSON lines) as it goes, so a stopped run keeps
+what it did. Usage::
+
+    python benchmarks/bench_design.py [--duration 20] [--cases 11] [--out bench_design.jsonl]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.params import paper_params  # noqa: E402
+from model.voltage import VoltageProfile  # noqa: E402
+from pipeline.data.runs import prepare_run  # noqa: E402
+from pipeline.data.simulation import simulate_recording  # noqa: E402
+from pipeline.design import Limits, competitors_from_report, design_discrimination, slew_limited  # noqa: E402
+from pipeline.design.prediction import PAPER_START  # noqa: E402
+from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose  # noqa: E402
+from pipeline.diagnosis.report import report_json  # noqa: E402
+from pipeline.fit.config import paper_fit_config  # noqa: E402
+
+P = paper_params()
+CFG = paper_fit_config()
+U0 = (-10.8, -8.0, -6.5)
+Q = 2 * math.pi / 4096
+SIGMA_RAD = 1e-4
+
+# (hidden effect, its values, the rival): 1-3 x the conservative 4096-count threshold of docs/effects.md
+CASES = [
+    ("air-drag", dict(c_a=2e-6, r_a=0.1), "pivot-stribeck"),
+    ("crank-imbalance", dict(m_e_e=5e-5, delta=math.pi / 2), "guide-tilt"),
+    ("guide-tilt", dict(alpha=7e-4), "crank-imbalance"),
+    ("pivot-stribeck", dict(M_st=3e-3, v_st=1.0), "motor-inductance"),
+    ("phi-offset", dict(delta_phi=2.5e-3), "guide-tilt"),
+    ("air-drag", dict(c_a=4e-6, r_a=0.1), "pivot-stribeck"),
+    ("crank-imbalance", dict(m_e_e=1e-4, delta=math.pi / 2), "guide-tilt"),
+    ("pivot-stribeck", dict(M_st=6e-3, v_st=1.0), "air-drag"),
+    ("guide-tilt", dict(alpha=1.5e-3), "phi-offset"),
+    ("motor-inductance", dict(tau_e=1e-2), "pivot-stribeck"),
+    ("motor-inductance", dict(tau_e=5e-3), "pivot-stribeck"),
+]
+
+
+def read(rec, rng):
+    th = (np.floor((rec.theta_rad + SIGMA_RAD * rng.standard_normal(len(rec))) / Q) + 0.5) * Q
+    ph = (np.floor((rec.phi_rad + SIGMA_RAD * rng.standard_normal(len(rec))) / Q) + 0.5) * Q
+    return replace(rec, theta_rad=th, phi_rad=ph)
+
+
+def record(truth, profile, duration_s, rng, name):
+    rec = simulate_recording(truth, profile, duration_s, y0=PAPER_START, hide_model=True)
+    return prepare_run(read(rec, rng), CFG, source=name)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=20.0, help="length of each run, s")
+    ap.add_argument("--cases", type=int, default=len(CASES))
+    ap.add_argument("--budget", type=int, default=10, help="profiles per family in the design")
+    ap.add_argument("--out", type=Path, default=Path("bench_design.jsonl"))
+    args = ap.parse_args(argv)
+    limits = Limits(-12.0, 12.0, 4.0, args.duration, -1.0)
+    tally = dict(cases=0, designed=0, random=0)
+    with args.out.open("a", encoding="utf-8") as log:
+        for k, (effect, values, rival) in enumerate(CASES[: args.cases]):
+            t0 = time.perf_counter()
+            rng = np.random.default_rng(100 + k)
+            truth = P.with_effect(effect, **values)
+            runs = [record(truth, VoltageProfile.step(u), args.duration, rng, f"{u}V") for u in U0]
+            settings = DiagnoseSettings(candidates=(effect, rival), refit=2, max_causes=1)
+            first = diagnose(runs, P, CFG, settings)
+            row = dict(hidden=effect, values=values, rival=rival, first_cause=first.cause,
+                       first_ambiguous=list(first.ambiguous))
+            if len(first.ambiguous) < 2:
+                row["note"] = "not ambiguous on three runs: left out"
+                print(f"{effect} {values} vs {rival}: {first.cause or 'none'} on three runs (not a tie)",
+                      flush=True)
+            else:
+                tally["cases"] += 1
+                models = competitors_from_report(report_json(first, None), P, CFG)
+                d = design_discrimination(runs, models, CFG, limits, budget=args.budget,
+                                          families=("step", "two-levels", "ramp", "levels"))
+                u_random = float(rng.uniform(-12.0, -limits.u_floor_V))
+                fourth = {"designed": d.profile, "random": slew_limited([0.0], [u_random], limits.slew_V_per_s)}
+                for name, prof in fourth.items():
+                    new = record(truth, prof, args.duration, rng, name)
+                    again = diagnose(runs + [new], P, CFG, settings)
+                    row[f"{name}_cause"] = again.cause
+                    row[f"{name}_ambiguous"] = list(again.ambiguous)
+                    right = again.cause == effect
+                    tally[name] += int(right)
+                row.update(design=d.description, design_z=d.score, reference_z=d.reference_score,
+                           random_V=u_random, design_seconds=round(d.seconds, 1))
+                print(f"{effect} {values} vs {rival}: tie; designed ({d.description}, z {d.score:.3g}) -> "
+                      f"{row['designed_cause']}; random step {u_random:.2f} V -> {row['random_cause']}", flush=True)
+            row["seconds"] = round(time.perf_counter() - t0, 1)
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+    n = tally["cases"]
+    if n:
+        print(f"ambiguous cases: {n}; resolved right by the designed run: {tally['designed']}/{n}, by a random "
+              f"step: {tally['random']}/{n}; ratio {tally['designed'] / max(tally['random'], 1):.2f}")
+    else:
+        print("no case was ambiguous on three runs")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
