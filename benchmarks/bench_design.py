@@ -80,13 +80,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=20.0, help="length of each run, s")
     ap.add_argument("--cases", type=int, default=len(CASES))
+    ap.add_argument("--start", type=int, default=0, help="the first case (to go on after a stop)")
     ap.add_argument("--budget", type=int, default=10, help="profiles per family in the design")
     ap.add_argument("--out", type=Path, default=Path("bench_design.jsonl"))
     args = ap.parse_args(argv)
     limits = Limits(-12.0, 12.0, 4.0, args.duration, -1.0)
     tally = dict(cases=0, designed=0, random=0)
     with args.out.open("a", encoding="utf-8") as log:
-        for k, (effect, values, rival) in enumerate(CASES[: args.cases]):
+        for k, (effect, values, rival) in list(enumerate(CASES))[args.start: args.cases]:
             t0 = time.perf_counter()
             rng = np.random.default_rng(100 + k)
             truth = P.with_effect(effect, **values)

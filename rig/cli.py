@@ -579,11 +579,12 @@ def design_cmd(
         say("telling apart: " + ", ".join(m.name for m in models))
         result = design_discrimination(recordings, models, cfg, limits, families=names, budget=budget,
                                        progress=progress)
-        say(f"proposed: {result.description}; smallest separation z = {result.score:.3g} noise scatters "
+        say(f"proposed: {result.description}; smallest separation z = {result.score:.3g} "
             f"(reference, {result.reference_description}: {result.reference_score:.3g})")
         for s in result.separations:
-            say(f"  {s.truth} true, {s.rival} refitted: z = {s.z:.3g} (leftover {s.leftover:.3g} rad of "
-                f"{s.raw:.3g} before its refit; noise {s.noise:.3g} +- {s.noise_sd:.3g} rad)")
+            say(f"  {s.truth} true, {s.rival} refitted: z = {s.z:.3g} (F_O integral {s.leftover:.3g} rad left of "
+                f"{s.raw:.3g} before its refit; the noise's {s.noise:.3g} rad; the diagnosis's paired z on this "
+                f"run alone {s.z_paired:.3g})")
     else:
         model = Model("fitted", start, cfg)
         if target is not None:

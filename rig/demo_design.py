@@ -167,7 +167,7 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         "<h2>2. The fourth run, designed</h2>",
         f"<p><code>rig design</code> proposes <b>{html.escape(design.description)}</b>: after each rival refits "
         f"its parameters (at the cost the three runs charge for moving them), the smallest separation of the two "
-        f"is z = {r.separation_z:.3g} times the noise's scatter, against {r.reference_z:.3g} for "
+        f"is z = {r.separation_z:.3g} in units of the noise, against {r.reference_z:.3g} for "
         f"{html.escape(design.reference_description)}.</p>",
         _table(sep_rows, ["pair", "separation z"]),
         _img("design.png", "the proposed profile, both models' predictions, the separations"),

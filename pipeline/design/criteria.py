@@ -7,15 +7,16 @@ weigh by their length, as in a fit over all of them.
 - :func:`separation`: a rival model B fitted to the runs so far, against the
   motion the truth A predicts on the new run. B may refit its parameters to
   the new run, at the cost the old runs charge for moving them (their
-  Gauss-Newton Hessian H_old): what is left, min_d |r + J d|^2 + d' H_old d,
-  is what B cannot absorb. It is given in units of the standard deviation of
-  the noise's own integral on that run (the scatter of F_O between noise
-  draws, as the diagnosis's z): a separation of z = 10 is ten times what the
-  noise alone scatters by.
+  Gauss-Newton Hessian H_old, the d minimising |r + J d|^2 + d' H_old d):
+  what is left is what B cannot absorb. Its significance z: on data = A's
+  motion + the predicted noise, B's squared residual exceeds A's by the
+  leftover, give or take the noise's cross term; z is the leftover over that
+  term's standard deviation (the noise's autocorrelation along the grid taken
+  into account), the separation in units of the noise.
 - :func:`precision`: the standard errors of target parameters after the
   new run: the covariance a fit over old and new runs would report
   (``pipeline.fit.least_squares.residual_covariance``, residual
-  autocorrelation included), the new run's residual its predicted noise.
+  autocorrelation included), the new run as noisy as the old ones.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ from pipeline.design.prediction import Prediction
 from pipeline.fit.config import FitConfig
 from pipeline.fit.least_squares import (forward_jacobian, integrated_autocorrelation, residual_covariance,
                                         standard_errors)
-from pipeline.fit.objective import Objective, point_residuals
+from pipeline.fit.objective import Objective, trapezoid_weights
 
 __all__ = ["Model", "OldInformation", "old_information", "Separation", "separation", "Precision", "precision",
            "absorbed_leftover"]
@@ -82,27 +83,22 @@ def old_information(runs: Sequence[Run], model: Model) -> OldInformation:
 
 def absorbed_leftover(J: np.ndarray, r: np.ndarray, H_old: np.ndarray) -> float:
     """min over d of |r + J d|^2 + d' H_old d: the part of r a refit at the old runs' cost cannot absorb."""
-    A = J.T @ J + H_old
-    g = J.T @ r
-    d = -np.linalg.lstsq(A, g, rcond=1e-13)[0]
-    return max(float(r @ r + g @ d), 0.0)
+    d = refit_step(J, r, H_old)
+    left = r + J @ d
+    return float(left @ left + d @ H_old @ d)
 
 
 @dataclass(frozen=True)
 class Separation:
-    """A rival against the truth on the new run: systematic F_O integral left after its refit, in rad."""
+    """A rival against the truth on the new run: what its refit leaves, and how significant that is."""
 
     truth: str
     rival: str
-    raw: float             # the rival's integral against the truth's motion, before any refit, rad
+    raw: float             # the rival's F_O integral against the truth's motion, before any refit, rad
     leftover: float        # after the refit, rad
-    noise_sd: float        # standard deviation of the noise's integral on the run, rad
-    noise: float           # the noise's integral itself (its mean), rad
-
-    @property
-    def z(self) -> float:
-        """The leftover in units of the noise's scatter (the diagnosis's z)."""
-        return self.leftover / self.noise_sd if self.noise_sd > 0 else math.nan
+    noise: float           # the noise's own integral on the run, rad
+    z: float               # the rival's expected excess over the truth on noisy data, over its noise sd
+    z_paired: float        # the diagnosis's paired z of that excess on one predicted noisy run
 
 
 def separation(truth: Prediction, truth_name: str, rival: OldInformation, config: FitConfig) -> Separation | None:
@@ -114,29 +110,71 @@ def separation(truth: Prediction, truth_name: str, rival: OldInformation, config
     J, r = got
     scale = math.sqrt(float(obj.lengths.sum()))  # |r|^2 = F_O on this run; times its length: the integral
     J, r = J * scale, r * scale
-    noise, sd = noise_integral(truth, config)
-    return Separation(truth_name, rival.model.name, float(r @ r), absorbed_leftover(J, r, rival.hessian), sd, noise)
+    d = refit_step(J, r, rival.hessian)
+    left = r + J @ d
+    noise = _noise_vector(truth, config)
+    return Separation(truth_name, rival.model.name, float(r @ r), float(left @ left), float(noise @ noise),
+                      expected_excess_z(left, noise), paired_excess_z(left, noise, truth.clean.step_rad))
 
 
-BLOCKS_PER_TURN = 8   # the noise's scatter from blocks of an eighth of a crank turn: short runs have few turns
+def expected_excess_z(left: np.ndarray, noise: np.ndarray) -> float:
+    """The rival's excess S = |left|^2 over the truth, over the noise's standard deviation of that excess.
 
-
-def noise_integral(pred: Prediction, config: FitConfig) -> tuple[float, float]:
-    """The noise's integral on a predicted run (rad) and its standard deviation between noise draws.
-
-    As ``pipeline.diagnosis.noise.noise_objective`` (integral units, not per
-    length), from blocks of 1/BLOCKS_PER_TURN of a turn with their
-    autocorrelation taken into account, so that a run of a few turns has a
-    scatter too.
+    On data = truth + n the excess is S - 2 left.n; the second term is the
+    noise's, of variance 4 sum over channels of v tau |left_ch|^2 (v the
+    noise's variance per point, tau its integrated autocorrelation along the
+    grid). So z = S / (2 sqrt(sum v tau S_ch)) = sqrt(S) / (2 sigma_eff): the
+    separation in units of the noise, the likelihood-ratio test's.
     """
-    point = point_residuals(pred.measured, pred.clean, config.w_phi, config.w_omega)
-    n = max(1, int(round(2 * math.pi / pred.clean.step_rad / BLOCKS_PER_TURN)))
-    m = len(point) // n
+    half = left.size // 2
+    var = 0.0
+    for sl in (slice(0, half), slice(half, left.size)):
+        n = noise[sl]
+        v = float(n @ n) / max(n.size, 1)
+        var += 4.0 * v * integrated_autocorrelation(n) * float(left[sl] @ left[sl])
+    S = float(left @ left)
+    return S / math.sqrt(var) if var > 0 else math.inf
+
+
+def refit_step(J: np.ndarray, r: np.ndarray, H_old: np.ndarray) -> np.ndarray:
+    """The parameter change d minimising |r + J d|^2 + d' H_old d."""
+    return -np.linalg.lstsq(J.T @ J + H_old, J.T @ r, rcond=1e-13)[0]
+
+
+def _noise_vector(pred: Prediction, config: FitConfig) -> np.ndarray:
+    """The noise of the predicted run (read minus clean) in the layout and weights of the residual vector, rad^0.5."""
+    w = np.sqrt(trapezoid_weights(pred.clean))
+    return np.concatenate([math.sqrt(config.w_phi) * w * (pred.measured.phi_rad - pred.clean.phi_rad),
+                           math.sqrt(config.w_omega) * w * (pred.measured.omega_f_rad_s - pred.clean.omega_f_rad_s)])
+
+
+BLOCKS_PER_TURN = 8   # blocks of an eighth of a crank turn: a run of a few turns has enough of them
+
+
+def paired_excess_z(left: np.ndarray, noise: np.ndarray, step_rad: float) -> float:
+    """z of the rival's excess over the truth on data = truth + noise, as the diagnosis's held-out z.
+
+    Its standard error comes from the blocks' scatter, systematic part
+    included, so it saturates for a large, smooth excess (a few turns give a
+    few units of z however large the excess): reported beside the criterion,
+    as what the diagnosis would say of this run alone.
+
+    The rival's squared residual is (left - n)^2, the truth's n^2; their
+    difference at each grid point (phi and omega_f together) is summed over
+    blocks of 1/BLOCKS_PER_TURN turn, and z is the total over its standard
+    error, inflated by the blocks' integrated autocorrelation time
+    (``pipeline.diagnosis.validation.paired_z`` does the same over revolutions).
+    """
+    half = left.size // 2
+    d = (left ** 2 - 2 * left * noise)
+    point = d[:half] + d[half:]
+    n = max(1, int(round(2 * math.pi / step_rad / BLOCKS_PER_TURN)))
+    m = point.size // n
     if m < 4:
-        return float(point.sum()), math.nan
+        return math.nan
     blocks = point[: m * n].reshape(m, n).sum(axis=1)
-    var = float(np.var(blocks, ddof=1)) * m * integrated_autocorrelation(blocks)
-    return float(point.sum()), math.sqrt(var)
+    se = math.sqrt(float(np.var(blocks, ddof=1)) * m * integrated_autocorrelation(blocks))
+    return float(blocks.sum()) / se if se > 0 else math.inf
 
 
 @dataclass(frozen=True)

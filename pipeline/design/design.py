@@ -3,13 +3,13 @@
 - :func:`design_discrimination`: competing models (the diagnosis's tied
   candidates) fitted to the runs so far; the profile that maximises the
   smallest separation between any truth and any rival after the rival's
-  refit, in units of the noise's scatter (``criteria.separation``).
+  refit, in units of the noise (``criteria.separation``).
 - :func:`design_precision`: one model; the profile that minimises the sum of
   the targets' squared relative standard errors after the run (A-optimal on
   relative errors, ``criteria.precision``).
 
 Both search the families of ``families.FAMILIES`` within the rig's limits
-(``search.search``), and compare the result with a reference run: one more
+(``profile_search.search``), and compare the result with a reference run: one more
 step at the mean voltage of the runs so far, of the same duration.
 """
 from __future__ import annotations
@@ -59,7 +59,7 @@ class Design:
 
     @property
     def min_z(self) -> float:
-        """The smallest separation of any pair, in units of the noise's scatter (discriminate)."""
+        """The smallest separation z of any pair, in units of the noise (discriminate)."""
         return min((s.z for s in self.separations), default=math.nan)
 
 
@@ -184,8 +184,8 @@ def profile_toml(design: Design, header: str = "") -> str:
 
 
 def _sep_json(s: Separation) -> dict:
-    return dict(truth=s.truth, rival=s.rival, raw_rad=s.raw, leftover_rad=s.leftover, noise_rad=s.noise,
-                noise_sd_rad=s.noise_sd, z=s.z)
+    return dict(truth=s.truth, rival=s.rival, raw_rad=s.raw, leftover_rad=s.leftover, noise_rad=s.noise, z=s.z,
+                z_paired=s.z_paired)
 
 
 def _prec_json(p: Precision | None) -> list | None:
@@ -202,7 +202,8 @@ def design_json(design: Design) -> dict:
                reference_score=design.reference_score, seconds=round(design.seconds, 1),
                profile=dict(t_s=list(design.profile.t_s), u_V=list(design.profile.u_V)))
     if design.goal == "discriminate":
-        out["score_means"] = "the smallest separation z over (truth, rival) pairs, in units of the noise's scatter"
+        out["score_means"] = ("the smallest separation z over (truth, rival) pairs: the refitted rival's excess over "
+                              "the truth on the predicted noisy run, over the noise's standard deviation of it")
         out["separations"] = [_sep_json(s) for s in design.separations]
         out["reference_separations"] = [_sep_json(s) for s in design.reference_separations]
     else:

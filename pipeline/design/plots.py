@@ -32,7 +32,7 @@ def plot_design(design: Design, fig=None):
                     label=f"reference: {design.reference_description}", color="0.6")
         ax_gain.bar(x + 0.2, [s.z for s in design.separations], 0.4, label="proposed", color="tab:blue")
         ax_gain.set_xticks(x, pairs, fontsize=8)
-        ax_gain.set_ylabel("separation z\n(noise scatters)")
+        ax_gain.set_ylabel("separation z\n(noise units)")
         ax_gain.set_yscale("log")
     else:
         p, ref = design.precision, design.reference_precision

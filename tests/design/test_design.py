@@ -109,8 +109,8 @@ def test_a_rival_that_differs_only_in_a_fitted_parameter_refits_it_away(runs):
     near = replace(near, jacobian=np.zeros_like(near.jacobian))
     same = separation(pred, "truth", old_information(runs, truth), CFG)
     moved = separation(pred, "truth", near, CFG)
-    assert same.raw < 1e-4 * moved.raw and same.z < 0.01  # itself: the integrators' tolerances apart
-    assert moved.leftover < 0.05 * moved.raw and moved.noise_sd > 0
+    assert same.raw < 1e-4 * moved.raw and abs(same.z) < 3  # itself: apart by the integrators' tolerances; z: noise
+    assert moved.leftover < 0.05 * moved.raw and math.isfinite(moved.z)
     lacking = P.with_effect("guide-tilt", alpha=0.02)
     pred_tilt = predict(lacking, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise)
     far = separation(pred_tilt, "tilted", old_information(runs, truth), CFG)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from rig.cli import app
@@ -35,3 +36,28 @@ def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     assert again.exit_code != 0 and "--force" in again.output
     bad = CliRunner().invoke(app, ["demo", "--effect", "gremlins", "--out", str(tmp_path / "other")])
     assert bad.exit_code != 0 and "gremlins" in bad.output
+
+
+@pytest.mark.slow  # two diagnoses, two designs, five acquisitions: some ten minutes on two cores
+def test_rig_demo_design_closes_the_loop(tmp_path):
+    out = tmp_path / "design"
+    result = CliRunner().invoke(app, ["demo", "--design", "--duration", "12", "--speed", "20", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    page = (out / "index.html").read_text()
+    for src in ("design.png", "design-I_b.png", "diagnosis-3/candidates.png", "diagnosis-4/candidates.png"):
+        assert f'src="{src}"' in page and (out / src).stat().st_size > 10_000
+    from model.voltage import load_profile
+    from pipeline.data.recording import read_recording
+
+    # the designed run is what rig acquire recorded: its voltage follows the proposed profile
+    designed = read_recording(out / "run-designed.h5")
+    prof = load_profile(out / "next.toml")
+    lead = 0.5
+    t = designed.time_s[(designed.time_s > lead + 1.0) & (designed.time_s < designed.time_s[-1] - 0.5)]
+    import numpy as np
+
+    applied = np.interp(t, designed.time_s, designed.voltage_V)
+    assert np.max(np.abs(applied - prof(t - lead))) < 0.5  # within the slew limiter's lag
+    four = json.loads((out / "diagnosis-4" / "report.json").read_text())
+    assert four["cause"] == "pivot-stribeck", result.output
+    assert "right" in result.output
