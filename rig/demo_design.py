@@ -59,9 +59,10 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budge
     from pipeline.data.figures import save_figure
     from pipeline.data.runs import load_runs
     from pipeline.design import (Limits, Model, competitors_from_report, design_discrimination, design_precision,
-                                 old_information, profile_toml)
+                                 profile_toml)
     from pipeline.design.plots import plot_design
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.diagnosis.fits import fit_model
     from pipeline.diagnosis.report import summary_lines, write_report
     from pipeline.fit.config import paper_fit_config
     from rig.acquire import acquire_sim
@@ -128,11 +129,13 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budge
     save_figure(plot_design(pin), out / "design-I_b.png", force=True)
     write_text(out / "next-I_b.toml", profile_toml(pin, "rig demo --design, part 2"), force=True)
     pinned = record(pin.profile, out / "run-I_b.h5")
-    after = old_information(load_runs(paths + [pinned], config), model)
+    # as a user would: the model refitted to the four runs, and the standard error of that fit
+    refit = fit_model(load_runs(paths + [pinned], config), config, model.params, iterations=15)
     se = dict(before=pin.precision.se_before[0], predicted=pin.precision.se_after[0],
-              recorded=float(after.se_si[list(after.names).index("I_b")]))
+              recorded=float(refit.se[list(refit.names).index("I_b")]))
     say(f"    I_b standard error: {se['before']:.3g} now, {se['predicted']:.3g} predicted, {se['recorded']:.3g} "
-        f"with the run recorded (kg m^2; I_b = {pin.precision.values[0]:.4g})")
+        f"with the run recorded and the model refitted (kg m^2; I_b = {pin.precision.values[0]:.4g} before, "
+        f"{refit.values[list(refit.names).index('I_b')]:.4g} after)")
     clock["run for I_b"] = time.perf_counter() - t
 
     result = DesignDemoResult(effect, rival, first.cause, list(first.ambiguous), second.cause,
@@ -179,7 +182,8 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         f"<p>The rod's inertia I_b = {pin.precision.values[0]:.4g} kg m^2. Proposed for it: "
         f"<b>{html.escape(pin.description)}</b>.</p>",
         _table([("the three runs", f"{r.se_I_b['before']:.3g}"), ("predicted with the proposed run", f"{r.se_I_b['predicted']:.3g}"),
-                ("with the run recorded", f"{r.se_I_b['recorded']:.3g}")], ["I_b standard error", "kg m^2"]),
+                ("with the run recorded, the model refitted to the four runs", f"{r.se_I_b['recorded']:.3g}")],
+               ["I_b standard error", "kg m^2"]),
         _img("design-I_b.png", "the proposed profile and the standard errors before and after"),
         _table([(k, f"{v:.0f} s") for k, v in r.seconds.items()], ["step", "time"]),
         "</body></html>",

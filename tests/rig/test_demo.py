@@ -61,3 +61,9 @@ def test_rig_demo_design_closes_the_loop(tmp_path):
     four = json.loads((out / "diagnosis-4" / "report.json").read_text())
     assert four["cause"] == "pivot-stribeck", result.output
     assert "right" in result.output
+    # the I_b run: the standard error a refit over the four runs gives is the one predicted, within 2x
+    import re
+
+    m = re.search(r"I_b standard error: (\S+) now, (\S+) predicted, (\S+) with the run recorded", result.output)
+    before, predicted, recorded = (float(g) for g in m.groups())
+    assert predicted < before and 0.5 < recorded / predicted < 2.0
