@@ -6,9 +6,10 @@ conservative detection threshold at 4096 counts (Sect. 5), in the paper's three
 runs (steps to -10.8, -8.0, -6.5 V from rest), read at 4096 counts after white
 noise of 1e-4 rad. The diagnosis, restricted to the pair, decides:
 
-- if it names a cause or nothing, the case is not ambiguous and is left out
-  (the cases are the ambiguous ones by the diagnosis's own rule, not chosen);
-- if it ties them, ``design_discrimination`` proposes a run, which is
+- if it names a cause, the case is resolved on three runs and is left out (the
+  cases are the unresolved ones by the diagnosis's own rule, not chosen);
+- if it ties them or names neither (an effect near its threshold),
+  ``design_discrimination`` proposes a run to tell the two apart, which is
   "recorded" (the truth simulated under it, read the same way) and the
   diagnosis runs again on four runs; so does a fourth run that is one more
   step at a voltage drawn uniformly within the limits, of the same length.
@@ -49,7 +50,8 @@ U0 = (-10.8, -8.0, -6.5)
 Q = 2 * math.pi / 4096
 SIGMA_RAD = 1e-4
 
-# (hidden effect, its values, the rival): 1-3 x the conservative 4096-count threshold of docs/effects.md
+# (hidden effect, its values, the rival): 1-3 x the conservative 4096-count threshold of docs/effects.md,
+# then half of it
 CASES = [
     ("air-drag", dict(c_a=2e-6, r_a=0.1), "pivot-stribeck"),
     ("crank-imbalance", dict(m_e_e=5e-5, delta=math.pi / 2), "guide-tilt"),
@@ -62,6 +64,11 @@ CASES = [
     ("guide-tilt", dict(alpha=1.5e-3), "phi-offset"),
     ("motor-inductance", dict(tau_e=1e-2), "pivot-stribeck"),
     ("motor-inductance", dict(tau_e=5e-3), "pivot-stribeck"),
+    # half the conservative threshold: where three runs may name nothing
+    ("air-drag", dict(c_a=9e-7, r_a=0.1), "pivot-stribeck"),
+    ("guide-tilt", dict(alpha=3e-4), "crank-imbalance"),
+    ("pivot-stribeck", dict(M_st=1.5e-3, v_st=1.0), "motor-inductance"),
+    ("phi-offset", dict(delta_phi=7e-4), "guide-tilt"),
 ]
 
 
@@ -96,10 +103,9 @@ def main(argv=None) -> int:
             first = diagnose(runs, P, CFG, settings)
             row = dict(hidden=effect, values=values, rival=rival, first_cause=first.cause,
                        first_ambiguous=list(first.ambiguous))
-            if len(first.ambiguous) < 2:
-                row["note"] = "not ambiguous on three runs: left out"
-                print(f"{effect} {values} vs {rival}: {first.cause or 'none'} on three runs (not a tie)",
-                      flush=True)
+            if first.cause is not None:
+                row["note"] = "named on three runs: left out"
+                print(f"{effect} {values} vs {rival}: {first.cause} on three runs (resolved)", flush=True)
             else:
                 tally["cases"] += 1
                 models = competitors_from_report(report_json(first, None), P, CFG)
@@ -116,17 +122,18 @@ def main(argv=None) -> int:
                     tally[name] += int(right)
                 row.update(design=d.description, design_z=d.score, reference_z=d.reference_score,
                            random_V=u_random, design_seconds=round(d.seconds, 1))
-                print(f"{effect} {values} vs {rival}: tie; designed ({d.description}, z {d.score:.3g}) -> "
+                state = "tie" if first.ambiguous else "nothing named"
+                print(f"{effect} {values} vs {rival}: {state}; designed ({d.description}, z {d.score:.3g}) -> "
                       f"{row['designed_cause']}; random step {u_random:.2f} V -> {row['random_cause']}", flush=True)
             row["seconds"] = round(time.perf_counter() - t0, 1)
             log.write(json.dumps(row) + "\n")
             log.flush()
     n = tally["cases"]
     if n:
-        print(f"ambiguous cases: {n}; resolved right by the designed run: {tally['designed']}/{n}, by a random "
+        print(f"unresolved cases: {n}; resolved right by the designed run: {tally['designed']}/{n}, by a random "
               f"step: {tally['random']}/{n}; ratio {tally['designed'] / max(tally['random'], 1):.2f}")
     else:
-        print("no case was ambiguous on three runs")
+        print("every case was resolved on three runs")
     return 0
 
 
