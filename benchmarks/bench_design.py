@@ -34,6 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from model.effects import effect_by_name  # noqa: E402
 from model.params import paper_params  # noqa: E402
 from model.voltage import VoltageProfile  # noqa: E402
 from pipeline.data.runs import prepare_run  # noqa: E402
@@ -88,6 +89,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=20.0, help="length of each run, s")
     ap.add_argument("--cases", type=int, default=len(CASES))
     ap.add_argument("--start", type=int, default=0, help="the first case (to go on after a stop)")
+    ap.add_argument("--scale", type=float, default=1.0, help="every hidden headline magnitude times this")
     ap.add_argument("--budget", type=int, default=10, help="profiles per family in the design")
     ap.add_argument("--out", type=Path, default=Path("bench_design.jsonl"))
     args = ap.parse_args(argv)
@@ -97,6 +99,8 @@ def main(argv=None) -> int:
         for k, (effect, values, rival) in list(enumerate(CASES))[args.start: args.cases]:
             t0 = time.perf_counter()
             rng = np.random.default_rng(100 + k)
+            head = effect_by_name(effect).headline
+            values = {**values, head: values[head] * args.scale}
             truth = P.with_effect(effect, **values)
             runs = [record(truth, VoltageProfile.step(u), args.duration, rng, f"{u}V") for u in U0]
             settings = DiagnoseSettings(candidates=(effect, rival), refit=2, max_causes=1)
