@@ -161,6 +161,12 @@ def test_rig_design_proposes_a_run_for_a_parameter_and_refuses_bad_input(tmp_pat
     assert d["software"]["pendulum_rig"]
     again = CliRunner().invoke(app, args)
     assert again.exit_code == 2 and "exists" in again.output
+    # without --target: what the runs leave undetermined (the paper's runs: the rod's inertia)
+    auto = CliRunner().invoke(app, ["design", *map(str, paths), "--duration", "6", "--families", "step",
+                                    "--budget", "3", "--out", str(tmp_path / "auto.toml"), "--json", "-"])
+    assert auto.exit_code == 0, auto.output
+    line = next(ln for ln in auto.stderr.splitlines() if ln.startswith("not determined by the runs:"))
+    assert "I_b" in line and json.loads(auto.stdout)["targets"][0]["name"] in line
     both = CliRunner().invoke(app, [*args[:-2], "--out", str(tmp_path / "b.toml"), "--report", str(out)])
     assert both.exit_code == 2 and "not both" in both.output
     (tmp_path / "bad.json").write_text("{not json")
