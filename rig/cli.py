@@ -540,15 +540,12 @@ def design_cmd(
     force: bool = flag("--force", help="Overwrite existing outputs."),
 ):
     """Propose the next run: the profile that tells competing models apart, or pins parameters."""
-    import tomllib
-
     from model.files import read_json, write_text
     from pipeline.data.figures import save_figure
     from pipeline.data.reports import write_json
     from pipeline.data.runs import load_runs
     from pipeline.design import (Limits, Model, competitors_from_report, design_discrimination, design_json,
-                                 design_precision, profile_toml)
-    from pipeline.design.criteria import old_information
+                                 design_precision, profile_toml, undetermined)
     from pipeline.design.plots import plot_design
     from rig.config import load_rig_config
     from rig.config_lookup import find_rig_config
@@ -590,9 +587,7 @@ def design_cmd(
         if target is not None:
             targets = [t.strip() for t in target.split(",") if t.strip()]
         else:
-            info = old_information(recordings, model)
-            rel = [abs(se / v) if v else float("inf") for se, v in zip(info.se_si, cfg.space(start).values_at(info.x))]
-            targets = [n for n, r in zip(info.names, rel) if 1.96 * r > cfg.rse_limit]
+            targets = undetermined(recordings, model)
             if not targets:
                 raise RigError("the runs determine every fitted parameter: give --target or --report",
                                field="--target")
@@ -612,7 +607,6 @@ def design_cmd(
     write_json(json_path, {**design_json(result), "runs": [str(p) for p in runs],
                            "rig_config": str(choice.path)}, force)
     say(f"wrote {json_path} ({_duration(time.perf_counter() - t0)})")
-    tomllib.loads(out.read_text(encoding="utf-8"))  # what acquire will read
 
 
 @app.command("demo")

@@ -33,7 +33,7 @@ from pipeline.design.profile_search import FAILED, SearchResult, search
 from pipeline.fit.config import FitConfig
 
 __all__ = ["Design", "design_discrimination", "design_precision", "reference_profile", "design_json",
-           "profile_toml", "competitors_from_report"]
+           "profile_toml", "competitors_from_report", "undetermined"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,6 +160,14 @@ def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], 
                   limits.duration_s, found.score, ref_words, _precision_score(ref), precision=best,
                   reference_precision=ref, search=found, predictions={model.name: pred} if pred else {},
                   noise=noise, seconds=time.perf_counter() - t0)
+
+
+def undetermined(runs: Sequence[Run], model: Model) -> list[str]:
+    """The fitted parameters the runs do not determine: 1.96 relative standard errors above ``rse_limit``."""
+    info = old_information(runs, model)
+    values = model.config.space(model.params).values_at(info.x)
+    return [n for n, se, v in zip(info.names, info.se_si, values)
+            if not v or 1.96 * abs(se / v) > model.config.rse_limit]
 
 
 def _se_words(p: Precision | None) -> str:
