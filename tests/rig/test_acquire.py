@@ -149,7 +149,9 @@ def test_acquire_matches_a_direct_simulation_of_the_model(tmp_path, how):
     applied = VoltageProfile.from_json(m.voltage_profile)
     assert np.array_equal(applied(rec.time_s), rec.voltage_V)
     ct, cu = np.array(applied.t_s[::2]), np.array(applied.u_V[::2])  # the commands: time, setpoint
-    assert len(cu) >= 5 and cu[-1] == 0.0
+    # how many steps the slew takes depends on how often the host's loop turns (the machine's load): at
+    # least one between 0 V and -9 V
+    assert len(cu) >= 3 and cu[-1] == 0.0 and -9.0 < cu[0] < 0.0
     assert np.all(np.abs(np.diff(cu)[:-1]) <= BASE.supply.slew_V_per_s * np.diff(ct)[:-1] + 0.0011)
     assert ct[np.argmax(cu == -9.0)] - ct[0] >= 9.0 / BASE.supply.slew_V_per_s - 0.05
     # ... and commanded (in the recording's time) just before the simulated supply applied it
