@@ -2,7 +2,12 @@
 
 N data sets of the paper's three runs simulated with the paper's model (no
 effect hidden), each with its own noise seed: 4096-count encoders after white
-read noise of 1e-4 rad, as the diagnosis tests make them. Each is diagnosed
+read noise of 1e-4 rad, as the diagnosis tests make them, and with the
+encoders' count boundaries at a random place (a zero offset drawn uniformly
+within one count for each angle and run: a real encoder's zero is arbitrary).
+Without that draw the data sets differ only where 1e-4 rad of noise flips a
+count of 1.5e-3 rad, and the diagnosis gave the same z to two decimals on
+every seed: one data set twenty times, not twenty. Each is diagnosed
 with the default settings; a false alarm is any cause named. The procedure
 promises at most ``family_alpha`` = 1e-3 (docs/diagnose.md, "The false-alarm
 rate of the whole procedure"); the output gives the observed count, the exact
@@ -26,7 +31,28 @@ from scipy import stats  # noqa: E402
 
 from pipeline.data.runs import prepare_run  # noqa: E402
 from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose  # noqa: E402
-from tests.diagnosis.test_diagnose import CFG, P, U0, hidden_runs  # noqa: E402
+import math  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pipeline.data.simulation import simulate_recording  # noqa: E402
+from tests.diagnosis.test_diagnose import CFG, P, U0  # noqa: E402
+
+Q = 2 * math.pi / 4096
+
+
+def null_runs(duration_s: float, seed: int):
+    """The paper's three runs of the paper's model: white noise of 1e-4 rad, counts at a random zero."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for u in U0:
+        rec = simulate_recording(P, u, duration_s, hide_model=True)
+        zero_th, zero_ph = rng.uniform(0.0, Q, 2)
+        th = (np.floor((rec.theta_rad + zero_th + 1e-4 * rng.standard_normal(len(rec))) / Q) + 0.5) * Q - zero_th
+        ph = (np.floor((rec.phi_rad + zero_ph + 1e-4 * rng.standard_normal(len(rec))) / Q) + 0.5) * Q - zero_ph
+        out.append(replace(rec, theta_rad=th, phi_rad=ph))
+    return out
 
 SUBSET = ("phi-offset", "guide-tilt", "air-drag", "pivot-stribeck")
 
@@ -40,7 +66,7 @@ def main() -> None:
     settings = DiagnoseSettings(candidates=None if args.all else SUBSET, refit=2)
     alarms, unexplained, seconds = [], 0, []
     for seed in range(args.sets):
-        runs = [prepare_run(r, CFG, source=f"{u}V") for r, u in zip(hidden_runs(P, args.duration, seed=100 + seed), U0)]
+        runs = [prepare_run(r, CFG, source=f"{u}V") for r, u in zip(null_runs(args.duration, 100 + seed), U0)]
         t = time.perf_counter()
         d = diagnose(runs, P, CFG, settings)
         seconds.append(time.perf_counter() - t)
