@@ -30,6 +30,7 @@ from model.errors import RigError
 from model.params import Params
 from pipeline.data.runs import Run
 from pipeline.design.prediction import Prediction
+from pipeline.diagnosis.validation import revolution_sums
 from pipeline.fit.config import FitConfig
 from pipeline.fit.least_squares import (forward_jacobian, integrated_autocorrelation, residual_covariance,
                                         standard_errors)
@@ -168,11 +169,10 @@ def paired_excess_z(left: np.ndarray, noise: np.ndarray, step_rad: float) -> flo
     half = left.size // 2
     d = (left ** 2 - 2 * left * noise)
     point = d[:half] + d[half:]
-    n = max(1, int(round(2 * math.pi / step_rad / BLOCKS_PER_TURN)))
-    m = point.size // n
+    blocks = revolution_sums(point, step_rad * BLOCKS_PER_TURN)  # sums over 1/BLOCKS_PER_TURN of a turn
+    m = blocks.size
     if m < 4:
         return math.nan
-    blocks = point[: m * n].reshape(m, n).sum(axis=1)
     se = math.sqrt(float(np.var(blocks, ddof=1)) * m * integrated_autocorrelation(blocks))
     return float(blocks.sum()) / se if se > 0 else math.inf
 
