@@ -31,8 +31,14 @@ def software() -> dict:
 
 
 def report_text(data: dict) -> str:
-    """``data`` with its ``software`` entry, as indented JSON (numpy numbers and arrays as JSON's)."""
-    return json.dumps({**data, "software": software()}, indent=2, default=_plain) + "\n"
+    """``data`` with its ``software`` entry, as indented JSON (numpy numbers and arrays as JSON's).
+
+    NaN and infinities, which JSON does not have, are written as null (a value
+    that could not be computed, or is unbounded: each report's docs say which).
+    """
+    text = json.dumps({**data, "software": software()}, default=_plain)
+    clean = json.loads(text, parse_constant=lambda name: None)  # NaN, Infinity, -Infinity -> null
+    return json.dumps(clean, indent=2, allow_nan=False) + "\n"
 
 
 def write_json(path, data: dict, force: bool = False, *, mkdir: bool = True) -> Path:
