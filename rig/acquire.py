@@ -17,6 +17,7 @@ recording and its recovery from the raw log are identical.
 """
 from __future__ import annotations
 
+import bisect
 import math
 import signal
 import threading
@@ -214,8 +215,11 @@ class DeviceClock:
     runs backwards.
 
     ratio: device seconds per host second (1 for hardware, a simulated rig's
-    speed); None estimates it from the first and the latest frame (1 until
-    MIN_BASELINE_S of host time), for a device whose speed is not known.
+    speed); None measures it (1 until MIN_BASELINE_S of host time), for a device
+    whose speed is not known: from the lower convex hull of the arrivals (t_i, h_i),
+    the frames that came soonest after they were made. Between the first and the
+    latest frame, a late first frame would make the ratio too large and the clock
+    run ahead of the device.
     """
 
     MIN_BASELINE_S = 0.1
@@ -224,23 +228,40 @@ class DeviceClock:
         self._after_s = 0.5 / rate_hz
         self._ratio, self._window_s = ratio, window_s
         self._frames: deque[tuple[float, float]] = deque()  # (host s, device s) of the last window_s
-        self._first: tuple[float, float] | None = None
+        self._hull_t: list[float] = []  # lower hull of (device s, host s) over every frame (for the ratio)
+        self._hull_h: list[float] = []
         self._t_last = -math.inf
         self._now = -math.inf
 
     def update(self, host_s: float, t_s: float) -> None:
-        self._first = self._first or (host_s, t_s)
         self._frames.append((host_s, t_s))
         while self._frames[0][0] < host_s - self._window_s:
             self._frames.popleft()
+        if self._ratio is None and t_s > self._t_last:
+            ht, hh = self._hull_t, self._hull_h
+            while len(ht) >= 2 and ((ht[-1] - ht[-2]) * (host_s - hh[-2]) - (hh[-1] - hh[-2]) * (t_s - ht[-2])) <= 0:
+                ht.pop()
+                hh.pop()
+            ht.append(t_s)
+            hh.append(host_s)
         self._t_last = max(self._t_last, t_s)
 
     def ratio(self) -> float:
-        """Device seconds per host second, given or estimated."""
+        """Device seconds per host second, given or measured.
+
+        Measured: the chord of the lower hull between its vertices nearest a
+        quarter and three quarters of the device time so far (two frames that
+        came soon after they were made, half the baseline apart).
+        """
         if self._ratio is not None:
             return self._ratio
-        (h0, t0), (h1, t1) = self._first, self._frames[-1]
-        return (t1 - t0) / (h1 - h0) if h1 - h0 >= self.MIN_BASELINE_S else 1.0
+        ht, hh = self._hull_t, self._hull_h
+        if len(ht) < 2 or hh[-1] - hh[0] < self.MIN_BASELINE_S:
+            return 1.0
+        span = ht[-1] - ht[0]
+        i = min(bisect.bisect_left(ht, ht[0] + 0.25 * span), len(ht) - 2)
+        j = max(bisect.bisect_left(ht, ht[0] + 0.75 * span), i + 1)
+        return (ht[j] - ht[i]) / (hh[j] - hh[i]) if hh[j] > hh[i] else 1.0
 
     def now(self, host_s: float) -> float | None:
         """Device time at host time host_s (time.monotonic()), or None before the first frame."""

@@ -9,7 +9,6 @@ simulator counted, the commands the simulated devices received.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -87,12 +86,15 @@ def assert_commands_timed(ct, cu, sim, t_dev):
 
     The device takes a setpoint at its next engine pass (a block), and the host's
     device time lags by a read interval (20 ms of wall time when the machine is
-    idle; the bound allows a loaded one five times that, and still catches a
-    command timed by a stale clock).
+    idle). Never ahead of the device; the median within 0.1 s of wall time (five
+    read intervals, a loaded machine) still catches a stale clock (0.33 s of device
+    time late on every command, once); one command may meet a host descheduled
+    between timing and sending it (0.14 s of wall time seen on a loaded CI machine).
     """
-    for t_cmd, u in zip(ct, cu):
-        delay = max(t for t, v in sim.voltage_log if v == u) - t_dev[0] - t_cmd
-        assert -0.005 < delay < 2 * sim.block_s + 0.1 * sim.speed
+    delays = np.array([max(t for t, v in sim.voltage_log if v == u) - t_dev[0] - t_cmd for t_cmd, u in zip(ct, cu)])
+    assert np.all(delays > -0.005), delays
+    assert np.median(delays) < 2 * sim.block_s + 0.1 * sim.speed, delays
+    assert np.all(delays < 2 * sim.block_s + 0.4 * sim.speed), delays
 
 
 def assert_same_samples(a, b, n=None):
@@ -153,7 +155,8 @@ def test_acquire_matches_a_direct_simulation_of_the_model(tmp_path, how):
     # least one between 0 V and -9 V
     assert len(cu) >= 3 and cu[-1] == 0.0 and -9.0 < cu[0] < 0.0
     assert np.all(np.abs(np.diff(cu)[:-1]) <= BASE.supply.slew_V_per_s * np.diff(ct)[:-1] + 0.0011)
-    assert ct[np.argmax(cu == -9.0)] - ct[0] >= 9.0 / BASE.supply.slew_V_per_s - 0.05
+    # the slew began at the first command's time less the step it made (a loaded host's first turn is late)
+    assert ct[np.argmax(cu == -9.0)] - ct[0] >= (9.0 + cu[0]) / BASE.supply.slew_V_per_s - 1e-3
     # ... and commanded (in the recording's time) just before the simulated supply applied it
     assert_commands_timed(ct, cu, sim, t_dev)
     # metadata: enough to repeat the run
@@ -217,16 +220,16 @@ def test_a_ramp_profile_from_toml_is_followed_in_device_time(tmp_path):
     # the setpoint trails a 4 V/s ramp by at most the interval since the last command (in device
     # time; how long a loop turn takes depends on the machine's load, so the bound is the
     # intervals this run really had, read from its applied profile), never leads it
-    ramp = (rec.time_s > lead + 0.3 + 2.0 / BASE.supply.slew_V_per_s + 0.1) & (rec.time_s < lead + 1.3)
-    assert ramp.sum() > 0.7 * RATE  # most of the ramp
+    # from the ramp (once the slew from 0 V to its start is over) through the hold at -6 V to the end
+    ramp = (rec.time_s > lead + 0.3 + 2.0 / BASE.supply.slew_V_per_s + 0.1) & (rec.time_s < lead + 1.6)
+    assert ramp.sum() > 1.0 * RATE
     applied = VoltageProfile.from_json(rec.meta.voltage_profile)
     t_cmd = np.array(applied.t_s[::2])
     since = rec.time_s[ramp] - t_cmd[np.searchsorted(t_cmd, rec.time_s[ramp], side="right") - 1]
     lag = rec.voltage_V[ramp] - target[ramp]  # the ramp goes down: trailing it is a positive difference
     assert np.all(lag >= -0.0011) and np.all(lag <= 4.0 * (since + 1.0 / RATE) + 0.0011)
     assert np.median(since) < 0.1 * sim.speed  # and commands go out while the ramp runs, not once at its end
-    hold = (rec.time_s > lead + 1.4) & (rec.time_s < lead + 1.6)
-    assert np.all(rec.voltage_V[hold] == -6.0) and np.all(rec.voltage_V[rec.time_s < lead] == 0.0)
+    assert applied.u_V[::2][-2] == -6.0 and np.all(rec.voltage_V[rec.time_s < lead] == 0.0)  # -6 V, then 0 V
     assert np.all(rec.voltage_V <= 0.0) and rec.voltage_V.min() == -6.0  # never beyond the profile
 
 
@@ -242,9 +245,10 @@ def test_a_host_that_reads_late_still_times_its_commands_by_the_device(tmp_path)
     sys.setswitchinterval(0.1)
     try:
         with sim_rig(speed=2.0) as sim:
-            result = acquire(rig_cfg(sim), VoltageProfile.step(-9.0), 2.0, tmp_path / "run.h5", on_status=busy,
-                             clock_ratio=sim.speed)
-            assert result.status == "complete"
+            # a stall is what this starved host must not be taken for (a loaded CI machine once saw 1 s)
+            result = acquire(rig_cfg(sim, stall_timeout_s=5.0), VoltageProfile.step(-9.0), 2.0,
+                             tmp_path / "run.h5", on_status=busy, clock_ratio=sim.speed)
+            assert result.status == "complete", result.message
     finally:
         sys.setswitchinterval(switch)
     rec = read_recording(result.path)
@@ -605,6 +609,34 @@ def test_initial_state_fits_a_line_and_the_clock_never_runs_back():
     assert unknown.now(10.01) == pytest.approx(1.01)
     unknown.update(10.5, 3.0)
     assert unknown.ratio() == pytest.approx(4.0) and unknown.now(10.6) == pytest.approx(3.4)
+
+
+def test_a_clock_of_unknown_speed_does_not_run_ahead_when_the_first_frames_came_late():
+    """A device at speed 2 of unknown speed, read in chunks with random delays, the first one 60 ms late.
+
+    The device time the clock gives must never be later than the device's own
+    (a command timed by it would be stamped after the supply applied it).
+    Measured between the first and the latest frame, the ratio came out 2.26 and
+    the clock ran up to 150 ms ahead; from the hull's chord it is 1.998 and the
+    clock stays behind.
+    """
+    rng = np.random.default_rng(7)
+    speed, rate = 2.0, 500.0
+    clock = DeviceClock(rate)
+    reads = 0.01 * np.arange(1, 61) + rng.exponential(0.004, 60)  # a read every 10 ms or a little later
+    reads[0] += 0.06
+    reads = np.maximum.accumulate(reads)
+    worst, sent = -math.inf, 0
+    for k, host in enumerate(reads):
+        made = int(rate * speed * (0.01 if k == 0 else host)) - int(rng.integers(0, 3))
+        for n in range(sent, made):           # the frames made by then arrive together
+            clock.update(host, n / rate)
+        sent = max(sent, made)
+        following = reads[k + 1] if k + 1 < len(reads) else host + 0.01
+        for h in np.linspace(host, following, 4, endpoint=False):  # the loop asks for the time between reads
+            worst = max(worst, clock.now(h) - speed * h)
+    assert clock.ratio() == pytest.approx(speed, rel=0.02)
+    assert worst < 0.5e-3
 
 
 def test_the_live_display_shows_the_run():
