@@ -60,12 +60,15 @@ def slew_limited(t_s: Sequence[float], u_V: Sequence[float], slew_V_per_s: float
     """The profile through knots (t, u) from 0 V, each change at most slew_V_per_s (V/s).
 
     A jump becomes a ramp at the slew rate; a segment steeper than it is
-    stretched, and everything after it moves later by as much.
+    stretched, and everything after it moves later by as much. Voltages are
+    rounded to 1 mV toward 0 V (the supply is sent mV; toward zero keeps the
+    limits): a change of 1e-12 V would be a ramp too short for its slope to be
+    computed in floating point.
     """
     out_t, out_u = [0.0], [0.0]
     shift = 0.0
     for t, u in zip(t_s, u_V):
-        t = float(t) + shift
+        t, u = float(t) + shift, math.trunc(round(float(u) * 1e3, 6)) / 1e3
         earliest = out_t[-1] + abs(float(u) - out_u[-1]) / slew_V_per_s
         if t < earliest:
             shift += earliest - t
@@ -73,7 +76,7 @@ def slew_limited(t_s: Sequence[float], u_V: Sequence[float], slew_V_per_s: float
         if t == out_t[-1] and u == out_u[-1]:
             continue
         out_t.append(t)
-        out_u.append(float(u))
+        out_u.append(u)
     return VoltageProfile(tuple(out_t), tuple(out_u), 0.0)
 
 
