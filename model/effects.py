@@ -51,16 +51,19 @@ from numba import njit
 
 from model.errors import RigError
 
-__all__ = ["EffectParam", "Components", "Baseline", "Effect", "CATALOGUE", "STATE_ARGS", "effect_by_name",
+__all__ = ["EffectParam", "Components", "Baseline", "Effect", "CATALOGUE", "CANDIDATES", "Term", "TERMS", "N_TERMS",
+           "term_values", "term_columns", "STATE_ARGS", "effect_by_name",
            "validate_effects", "extra_states", "slider_normal", "motor_torque", "encoder_offsets",
            "measured_state", "physical_state", "rest_angle", "STRIBECK_V_ST_GRID", "AIR_DRAG_R_A_GRID",
            "THETA_STEP_RAD", "TWO_OVER_PI"]
 
 TWO_OVER_PI = 2.0 / math.pi
 
-STATE_ARGS: tuple[str, ...] = ("th", "ph", "thd", "phd", "s", "c", "sph", "cph", "G", "F", "F1", "H", "H1", "w1")
+STATE_ARGS: tuple[str, ...] = ("th", "ph", "thd", "phd", "s", "c", "sph", "cph", "G", "F", "F1", "H", "H1", "w1",
+                               "u")
 """What a force term may read besides parameters: theta, phi (rad), their rates (rad/s), sin and cos of
-theta (s, c) and of phi (sph, cph), the paper's Eq. 3 factors G, F, F1, H, H1 and its gravity torque w1 (N m)."""
+theta (s, c) and of phi (sph, cph), the paper's Eq. 3 factors G, F, F1, H, H1, its gravity torque w1 (N m)
+and the motor voltage u (V)."""
 
 _JIT = dict(cache=True, nogil=True, error_model='numpy')
 
@@ -130,6 +133,7 @@ class Effect:
     shape: str | None = None
     grid: tuple[float, ...] = ()
     components: Components | None = None
+    candidate: bool = True   # tried by the diagnosis as a cause (found-terms is not: discovery fills it)
 
     def __post_init__(self):
         keys = [p.key for p in self.params]
@@ -526,10 +530,132 @@ declare(Effect(
 
 
 # ---------------------------------------------------------------------------
+# found-terms: what the diagnosis's term discovery finds outside the catalogue
+
+
+@dataclass(frozen=True)
+class Term:
+    """A candidate term of the discovery library: a generalised force per unit of its coefficient.
+
+    ``row``: "theta" (a torque on the crank) or "phi" (on the pendulum);
+    ``factor``: the term in closed form; ``unit``: its coefficient's unit (the
+    term's value times the coefficient is N m); ``size``: a typical magnitude
+    of the coefficient on this rig (its fit bounds are +-1000 times it).
+    """
+
+    key: str
+    row: str
+    factor: str
+    unit: str
+    size: float
+
+
+TERMS: tuple[Term, ...] = (
+    Term("t_1", "theta", "1", "N m", 1e-3),
+    Term("t_sin1", "theta", "sin(theta)", "N m", 1e-3),
+    Term("t_cos1", "theta", "cos(theta)", "N m", 1e-3),
+    Term("t_sin2", "theta", "sin(2 theta)", "N m", 1e-3),
+    Term("t_cos2", "theta", "cos(2 theta)", "N m", 1e-3),
+    Term("t_thd_abs", "theta", "theta_dot |theta_dot|", "N m s^2", 1e-5),
+    Term("t_u_sin1", "theta", "u sin(theta)", "N m/V", 1e-4),
+    Term("t_u_cos1", "theta", "u cos(theta)", "N m/V", 1e-4),
+    Term("t_u3", "theta", "u^3", "N m/V^3", 1e-6),
+    Term("t_xi_sgn", "theta", "a F sgn(x_dot) xi", "N", 1e-2),
+    Term("t_xi2_sgn", "theta", "a F sgn(x_dot) xi^2", "N", 1e-2),
+    Term("p_1", "phi", "1", "N m", 1e-4),
+    Term("p_cos1", "phi", "cos(phi)", "N m", 1e-4),
+    Term("p_sin2", "phi", "sin(2 phi)", "N m", 1e-4),
+    Term("p_phd_abs", "phi", "phi_dot |phi_dot|", "N m s^2", 1e-6),
+    Term("p_phd3", "phi", "phi_dot^3", "N m s^3", 1e-7),
+    Term("p_thd", "phi", "theta_dot", "N m s", 1e-5),
+)
+"""The discovery library. xi = (x_s - b) / a is the slider's position from the middle of its stroke
+(dimensionless, about -1 to 1), x_dot its speed and sgn(x_dot) = (2/pi) arctan(x_dot / X_DOT_SMOOTH_M_S)
+a smoothed sign; a F sgn(x_dot) xi^k is the torque on the crank of a friction force of 1 N xi^k
+against the slider's motion (a guide that drags more at one end). Terms the paper's fitted parameters
+already are (u: K_M, theta_dot: C_O, phi_dot: c_B, sin(phi): m g r) are left out: a term must add what
+the model cannot do by refitting. Seventeen, because the force term gets each coefficient as an
+argument and CPython passes a call of more than 30 arguments as *args, which numba cannot inline."""
+
+N_TERMS = len(TERMS)
+X_DOT_SMOOTH_M_S = 0.01
+"""Speed of the slider (m/s) below which the library's sgn(x_dot) is smoothed (a hundredth of its top speed)."""
+
+
+@njit(**_JIT, inline='always')
+def term_values(thd, phd, s, c, sph, cph, G, F, a, b, u):
+    """Every term of :data:`TERMS` at one state, in that order (units: TERMS)."""
+    sg = TWO_OVER_PI * math.atan((-a * F * thd) / X_DOT_SMOOTH_M_S)
+    xi = c + (b / a) * (1.0 / G - 1.0)
+    aFs = a * F * sg
+    return (1.0, s, c, 2.0 * s * c, c * c - s * s, thd * abs(thd), u * s, u * c, u * u * u, aFs * xi, aFs * xi * xi,
+            1.0, cph, 2.0 * sph * cph, phd * abs(phd), phd * phd * phd, thd)
+
+
+@njit(**_JIT, inline='always')
+def _found_terms_force(thd, phd, s, c, sph, cph, G, F, a, b, u, scale, t_1, t_sin1, t_cos1, t_sin2, t_cos2,
+                       t_thd_abs, t_u_sin1, t_u_cos1, t_u3, t_xi_sgn, t_xi2_sgn, p_1, p_cos1, p_sin2, p_phd_abs,
+                       p_phd3, p_thd):
+    v = term_values(thd, phd, s, c, sph, cph, G, F, a, b, u)
+    q1 = (t_1 * v[0] + t_sin1 * v[1] + t_cos1 * v[2] + t_sin2 * v[3] + t_cos2 * v[4] + t_thd_abs * v[5]
+          + t_u_sin1 * v[6] + t_u_cos1 * v[7] + t_u3 * v[8] + t_xi_sgn * v[9] + t_xi2_sgn * v[10])
+    q2 = p_1 * v[11] + p_cos1 * v[12] + p_sin2 * v[13] + p_phd_abs * v[14] + p_phd3 * v[15] + p_thd * v[16]
+    return scale * q1, scale * q2, 0.0, 0.0
+
+
+@njit(**_JIT)
+def _term_columns_kernel(th, ph, thd, phd, u, G, F, a, b, out):
+    for i in range(th.shape[0]):
+        v = term_values(thd[i], phd[i], math.sin(th[i]), math.cos(th[i]), math.sin(ph[i]), math.cos(ph[i]), G[i],
+                        F[i], a, b, u[i])
+        for j in range(len(v)):
+            out[i, j] = v[j]
+
+
+def term_columns(base: Baseline) -> np.ndarray:
+    """Every term of :data:`TERMS` along the baseline's motion: an (n, N_TERMS) array (units: TERMS)."""
+    mo, v = base.motion, base.params
+    out = np.empty((len(mo), N_TERMS))
+    _term_columns_kernel(mo.theta, mo.phi, mo.theta_dot, mo.phi_dot, mo.u, base.G, base.F, v.a, v.b, out)
+    return out
+
+
+def _found_terms_columns(base, grid):
+    # per unit of the scale: the found terms as the parameter set has them (typical sizes if it has none)
+    cols = term_columns(base)
+    values = base.params.effects.get("found-terms", {t.key: t.size for t in TERMS})
+    coef = np.array([float(values.get(t.key, 0.0)) for t in TERMS])
+    theta = np.array([t.row == "theta" for t in TERMS])
+    return cols[:, theta] @ coef[theta], cols[:, ~theta] @ coef[~theta]
+
+
+declare(Effect(
+    name="found-terms",
+    summary="terms no catalogue effect has, found by the diagnosis's sparse regression (not a cause to try)",
+    story=(
+        "When the best catalogue model still leaves a systematic residual, the diagnosis regresses the "
+        "inverse-dynamics residual on a library of physically typed terms (TERMS: harmonics of theta and "
+        "phi, velocity laws, the voltage and its products, friction along the guide) and keeps the few "
+        "that the data support (docs/diagnose.md). Their coefficients are this effect's parameters; "
+        "scale multiplies them all (1 as found, 0 switches them off)."),
+    params=(EffectParam("scale", "1", "factor on every found term (1 as found)", 1.0, 0.0, 10.0, "linear", 0.0),
+            *(EffectParam(t.key, t.unit, f"coefficient of {t.factor} in the {t.row} torque", t.size,
+                          -1000.0 * t.size, 1000.0 * t.size, "linear", 0.0) for t in TERMS)),
+    headline="scale",
+    force=_found_terms_force,
+    columns=_found_terms_columns,
+    candidate=False,
+))
+
+
+# ---------------------------------------------------------------------------
 # the catalogue as a whole
 
 CATALOGUE: tuple[Effect, ...] = tuple(_DECLARED)
 """Every effect, in declaration order (the order of the packed vector and of reports)."""
+
+CANDIDATES: tuple[str, ...] = tuple(e.name for e in CATALOGUE if e.candidate)
+"""The effects the diagnosis tries as causes (all but found-terms, which its discovery fills)."""
 
 _BY_NAME = {e.name: e for e in CATALOGUE}
 

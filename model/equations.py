@@ -150,7 +150,7 @@ def accelerations(th, ph, thd, phd, torque, u, p):
     if p[ANY_FORCE] != 0.0:
         # Q_theta = q1 + k1 theta'' + k2 phi'': the acceleration terms move to the left,
         # so the theta row of the mass matrix becomes (m11 - k1, m12 - k2).
-        q1, q2, k1, k2 = effect_forces(th, ph, thd, phd, s, c, sph, cph, G, F, F1, H, H1, w1, p)
+        q1, q2, k1, k2 = effect_forces(th, ph, thd, phd, s, c, sph, cph, G, F, F1, H, H1, w1, u, p)
         b1 += q1
         b2 += q2
         m11e = m11 - k1

@@ -174,7 +174,7 @@ def model_residual(params: Params, motion: Motion) -> tuple[np.ndarray, np.ndarr
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
-def _forces_kernel(th, ph, thd, phd, thdd, phdd, p, q1, q2):
+def _forces_kernel(th, ph, thd, phd, thdd, phdd, u, p, q1, q2):
     for i in range(th.shape[0]):
         s = math.sin(th[i])
         c = math.cos(th[i])
@@ -182,7 +182,7 @@ def _forces_kernel(th, ph, thd, phd, thdd, phdd, p, q1, q2):
         cph = math.cos(ph[i])
         m11, m12, m22, n11, n12, n21, G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, p)
         w1, w2 = gravity(c, sph, p)
-        a1, a2, k1, k2 = effect_forces(th[i], ph[i], thd[i], phd[i], s, c, sph, cph, G, F, F1, H, H1, w1, p)
+        a1, a2, k1, k2 = effect_forces(th[i], ph[i], thd[i], phd[i], s, c, sph, cph, G, F, F1, H, H1, w1, u[i], p)
         q1[i] = a1 + k1 * thdd[i] + k2 * phdd[i]
         q2[i] = a2
 
@@ -197,7 +197,7 @@ def generalised_forces(params: Params, motion: Motion) -> tuple[np.ndarray, np.n
     q1 = np.empty(len(motion))
     q2 = np.empty(len(motion))
     _forces_kernel(motion.theta, motion.phi, motion.theta_dot, motion.phi_dot, motion.theta_ddot,
-                   motion.phi_ddot, p, q1, q2)
+                   motion.phi_ddot, motion.u, p, q1, q2)
     return q1, q2
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
-from model.effects import CATALOGUE, effect_by_name
+from model.effects import CANDIDATES, effect_by_name
 from model.errors import RigError
 from model.files import refuse_existing, write_text
 from model.params import paper_params, save_params
@@ -42,7 +42,7 @@ DEMO_EFFECTS: dict[str, dict[str, float]] = {
     "theta-offset": dict(delta_theta=0.02),
     "slider-load-friction": dict(mu_N=0.04),
 }
-assert set(DEMO_EFFECTS) == {e.name for e in CATALOGUE}
+assert set(DEMO_EFFECTS) == set(CANDIDATES)
 
 
 @dataclass

@@ -49,11 +49,12 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import stats
 
-from model.effects import CATALOGUE, effect_by_name
+from model.effects import CANDIDATES, effect_by_name
 from model.errors import RigError
 from model.params import Params, paper_params
 from pipeline.data.runs import Run
 from pipeline.data.signals import AngleSeries
+from pipeline.diagnosis.discovery import Discovery, discover
 from pipeline.diagnosis.fits import Fit, clip_values, fit_model
 from pipeline.diagnosis.motion import SignatureScore, measured_motion, signature_scores
 from pipeline.diagnosis.noise import Leftover, Remeasured, leftover, noise_objective, remeasure
@@ -89,6 +90,7 @@ class DiagnoseSettings:
     derivative_window_s: float = 0.04   # Savitzky-Golay window for the measured accelerations, s
     decimate: int = 4              # every n-th sample in the signature regression
     parting_rad: float = 0.5       # a run whose phi residual exceeds this has parted from the model
+    discover: bool = True          # look for terms outside the catalogue when a residual above the noise is left
     workers: int | None = None
 
 
@@ -173,6 +175,7 @@ class Diagnosis:
     notes: tuple[str, ...]
     causes: tuple[Cause, ...] = ()           # every cause named, in the order found (cause is the first)
     rounds: tuple[Round, ...] = ()           # the rounds of the search (the first is the fields above)
+    discovery: Discovery | None = None       # the search for terms outside the catalogue (None: not needed)
     seconds: dict = field(default_factory=dict)
 
     @property
@@ -465,6 +468,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         rounds.append(rnd)
         notes.extend(round_notes)
         first = first or (ranking, screens)
+        references = ranking.references
         if rnd.cause is None:
             break
         chosen = next(c for c in rnd.candidates if c.effect == rnd.cause)
@@ -480,11 +484,34 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     # what is left is judged on the extended model fitted to all runs: held-out predictions also carry
     # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
     ext_rm = floor.remeasured if not causes else tuple(remeasure(r, config, extended) for r in runs)
+    left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
+    discovery = None
+    if settings.discover and any(lo.above_noise for lo in left):
+        say("a residual above the noise is left: looking for terms outside the catalogue")
+        with _timed(clock, "discovery"):
+            discovery = discover(runs, model_config, model, model_loo, floor.objective_sd,
+                                 alpha=settings.family_alpha, iterations=settings.fit_iterations,
+                                 fold_iterations=settings.fold_iterations, references=references,
+                                 stage_s=settings.stage_s, stage_iterations=settings.stage_iterations,
+                                 derivative_window_s=settings.derivative_window_s, decimate=settings.decimate,
+                                 workers=workers)
+        if discovery.accepted:
+            extended, model_loo = discovery.fit.params, discovery.loo
+            ext_rm = tuple(remeasure(r, config, extended) for r in runs)
+            left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
+            notes.append("terms outside the catalogue: " + "; ".join(t.describe() for t in discovery.terms)
+                         + f" (held-out gain {100 * discovery.gain:.1f} %, z = {discovery.z:.1f})")
+        elif discovery.terms:
+            notes.append("the residual suggests " + "; ".join(t.describe() for t in discovery.selection.terms)
+                         + f", but refitted through the model it gains nothing significant on held-out runs "
+                         f"(z = {discovery.z:.1f}, critical {discovery.z_critical:.1f})")
+        else:
+            notes.append("no term of the library explains the residual left above the noise beyond what the "
+                         "derivative filter leaves on the model's own motion")
     say("0-1 test of the recordings and both models")
     with _timed(clock, "0-1 tests"):
         chaos = tuple(_chaos(r, config, base.fit.params, extended) for r in runs)
     clock["total"] = time.perf_counter() - t0
-    left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
     ranking, screens = first
     r0 = rounds[0]
     return Diagnosis(
@@ -498,7 +525,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         unexplained=any(lo.above_noise for lo in left), runs=tuple(runs),
         baseline_series=tuple(rm.clean if rm else None for rm in floor.remeasured),
         extended_series=tuple(rm.clean if rm else None for rm in ext_rm), chaos=chaos,
-        notes=base.notes + tuple(notes), causes=tuple(causes), rounds=tuple(rounds), seconds=clock)
+        notes=base.notes + tuple(notes), causes=tuple(causes), rounds=tuple(rounds), discovery=discovery,
+        seconds=clock)
 
 
 def _only_effects(params: Params, keep: Sequence[str]) -> Params:
@@ -511,7 +539,7 @@ def _candidate_names(runs: Sequence[Run], settings: DiagnoseSettings) -> tuple[s
     if len(runs) < 2:
         raise RigError("the diagnosis validates on runs left out of the fit: give at least two recordings",
                        field="runs")
-    candidates = tuple(settings.candidates) if settings.candidates else tuple(e.name for e in CATALOGUE)
+    candidates = tuple(settings.candidates) if settings.candidates else CANDIDATES
     for c in candidates:
         effect_by_name(c)
     return candidates

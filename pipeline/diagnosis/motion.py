@@ -19,7 +19,7 @@ from model.params import Params
 from model.signatures import Motion, model_residual, signature
 from pipeline.data.runs import Run
 
-__all__ = ["measured_motion", "SignatureScore", "signature_scores"]
+__all__ = ["measured_motion", "SignatureScore", "signature_scores", "hf_weight"]
 
 
 def measured_motion(run: Run, window_s: float, decimate: int = 1) -> Motion:
@@ -58,7 +58,7 @@ class SignatureScore:
     column: str                    # the column (or pair) that explains it
 
 
-def _weights(r: np.ndarray) -> float:
+def hf_weight(r: np.ndarray) -> float:
     """1 / the residual's high-frequency scale: the noise of the differentiated data."""
     d = np.diff(r)
     s = 1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0)
@@ -82,7 +82,7 @@ def signature_scores(params: Params, motions: Sequence[Motion],
     rows, cands, sigs = [], {c: [] for c in candidates}, {}
     for mo in motions:
         r1, r2 = model_residual(params, mo)
-        w1, w2 = _weights(r1), _weights(r2)
+        w1, w2 = hf_weight(r1), hf_weight(r2)
         rows.append(np.concatenate([w1 * r1, w2 * r2]))
         for c in candidates:
             s = signature(c, params, mo)

@@ -64,19 +64,10 @@ class Remeasured:
     extra_noise_rad: tuple[float, float]  # white noise on theta, phi beyond the encoders' quantisation
 
 
-def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Remeasured | None:
-    """Simulate the run with ``params`` and pass the motion through the rig's measurement once more.
-
-    The measurement is the recording's encoders (quantised at mid-count, at the
-    resolution the recording states or, for an import that states none, the
-    step found in its values) after white noise matched to the recording: the
-    re-measured simulation has the recording's fourth-difference power
-    (:mod:`pipeline.data.noise`). Measured minus clean, through the same filter and
-    angle grid, is the noise floor of this run's residual: it includes what the
-    quantisation does through G_f and through the first-arrival rule (a
-    smoothing of the recording cannot separate that low-frequency part from
-    the motion).
-    """
+def simulate_measured(run: Run, config: FitConfig, params: Params, seed: int = 0):
+    """The run simulated with ``params`` (the SimResult) and its angles measured as the recording's encoders
+    would (quantised after white noise matched to the recording): (res, theta_rad, phi_rad, extra noise (rad,
+    rad), steps (rad, rad)) on the simulation's samples, or None if the simulation failed."""
     from model.integrate import simulate
 
     e = run.series
@@ -91,9 +82,27 @@ def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Rem
     extra = [white_noise_sigma(r, x, step, seed=seed)
              for x, r, step in ((res.theta, rec.theta_rad, steps[0]), (res.phi, rec.phi_rad, steps[1]))]
     rng = np.random.default_rng(seed)
-    th = measure(res.theta, steps[0], extra[0], rng)
-    ph = measure(res.phi, steps[1], extra[1], rng)
+    return res, measure(res.theta, steps[0], extra[0], rng), measure(res.phi, steps[1], extra[1], rng), extra, steps
 
+
+def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Remeasured | None:
+    """Simulate the run with ``params`` and pass the motion through the rig's measurement once more.
+
+    The measurement is the recording's encoders (quantised at mid-count, at the
+    resolution the recording states or, for an import that states none, the
+    step found in its values) after white noise matched to the recording: the
+    re-measured simulation has the recording's fourth-difference power
+    (:mod:`pipeline.data.noise`). Measured minus clean, through the same filter and
+    angle grid, is the noise floor of this run's residual: it includes what the
+    quantisation does through G_f and through the first-arrival rule (a
+    smoothing of the recording cannot separate that low-frequency part from
+    the motion).
+    """
+    e = run.series
+    sm = simulate_measured(run, config, params, seed)
+    if sm is None:
+        return None
+    res, th, ph, extra, steps = sm
     clean, measured = on_grid(run, e, res.t, res.theta, res.phi, config), on_grid(run, e, res.t, th, ph, config)
     noise = NoiseLevel(theta_rad=float(extra[0]), phi_rad=_rms(measured.phi_rad - clean.phi_rad),
                        omega_rad_s=_rms(measured.omega_f_rad_s - clean.omega_f_rad_s),

@@ -38,6 +38,19 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
                     omega_systematic_rad_s=_finite(lo.omega_systematic_rad_s),
                     omega_noise_rad_s=_finite(lo.omega_noise_rad_s), above_noise=lo.above_noise)
 
+    def found(disc) -> dict | None:
+        if disc is None:
+            return None
+        def term(ft):
+            return dict(key=ft.term.key, row=ft.term.row, factor=ft.term.factor, unit=ft.term.unit,
+                        coefficient=float(ft.coefficient), se=_finite(ft.se), text=ft.describe())
+        return dict(accepted=disc.accepted, terms=[term(t) for t in disc.terms],
+                    suggested=[term(t) for t in disc.selection.terms],
+                    selection_z_critical=float(disc.selection.z_critical),
+                    residual_share=_finite(disc.selection.explained),
+                    gain_percent=_finite(100 * disc.gain), z=_finite(disc.z), fit_z=_finite(disc.fit_z),
+                    z_critical=float(disc.z_critical), run_gains=[_finite(g) for g in disc.run_gains])
+
     chosen = next((c for c in d.candidates if c.effect == d.cause), None)
     return dict(
         cause=d.cause,
@@ -60,6 +73,7 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
         noise_objective=_finite(d.noise_objective), noise_objective_sd=_finite(d.noise_objective_sd),
         params_file=params_file,
         unexplained=bool(d.unexplained),
+        discovered=found(d.discovery),
         leftovers=[left(lo) for lo in d.leftovers],
         baseline_leftovers=[left(lo) for lo in d.baseline_leftovers],
         chaos=[{k: (_finite(v) if isinstance(v, float) else v) for k, v in c.items()} for c in d.chaos],
@@ -92,6 +106,8 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
               + (f"causes: {', '.join(c.name for c in d.causes)} (held-out F_O {d.baseline_objective:.4g} -> "
                  f"{d.extended_objective:.4g}, {d.gain_percent:.1f} % lower)" if d.cause else
                  "no unmodelled effect named: this is the paper's model refitted to the runs"))
+    if d.discovery is not None and d.discovery.accepted:
+        header += "\nfound-terms (outside the catalogue): " + "; ".join(t.describe() for t in d.discovery.terms)
     write_text(params_path, params_to_toml(d.extended, header), force=True)
     save_figure(dp.plot_residuals(d), out / "residuals.png", force=True)
     save_figure(dp.plot_signatures(d), out / "signatures.png", force=True)
@@ -132,6 +148,11 @@ def summary_lines(d: Diagnosis) -> list[str]:
         lines.append(f"no single cause: {' and '.join(d.ambiguous)} explain the data equally well")
     else:
         lines.append(f"no unmodelled effect found (none improves the held-out runs at z > {d.z_critical:.2f})")
+    disc = d.discovery
+    if disc is not None and disc.accepted:
+        lines.append(f"found outside the catalogue (held-out gain {100 * disc.gain:.1f} %, z = {disc.z:.1f} > "
+                     f"{disc.z_critical:.2f}):")
+        lines.extend(f"  {t.describe()}" for t in disc.terms)
     lines.append("what is left: " + ("a residual above the noise remains -- an effect outside the catalogue?"
                                      if d.unexplained else "the residual is at the noise level"))
     lines.extend(f"note: {n}" for n in d.notes)

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from importlib.resources import files
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 from model.effects import effect_by_name
 from model.errors import RigError
@@ -95,11 +95,13 @@ class FitConfig:
     def names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.fitted)
 
-    def with_effect(self, effect: str) -> "FitConfig":
-        """The same fit with every parameter of ``effect`` fitted too (catalogue bounds and scale)."""
+    def with_effect(self, effect: str, keys: Sequence[str] | None = None) -> "FitConfig":
+        """The same fit with the parameters of ``effect`` fitted too (catalogue bounds and scale): all of
+        them, or those in ``keys``."""
         eff = effect_by_name(effect)
         extra = tuple(FittedParam(f"{EFFECT_PREFIX}{effect}.{p.key}", p.lower, p.upper, p.scale)
-                      for p in eff.params if f"{EFFECT_PREFIX}{effect}.{p.key}" not in self.names)
+                      for p in eff.params if f"{EFFECT_PREFIX}{effect}.{p.key}" not in self.names
+                      and (keys is None or p.key in keys))
         return replace(self, fitted=self.fitted + extra)
 
     def with_restart(self, **changes) -> "FitConfig":

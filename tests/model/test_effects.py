@@ -473,7 +473,7 @@ def test_each_force_term_gets_its_arguments_by_name():
             s, c, sph, cph = math.sin(th), math.cos(th), math.sin(ph), math.cos(ph)
             G, F, F1, H, H1 = inertia_terms(s, c, sph, cph, pk)[6:]
             state = dict(th=th, ph=ph, thd=mo.theta_dot[i], phd=mo.phi_dot[i], s=s, c=c, sph=sph, cph=cph, G=G,
-                         F=F, F1=F1, H=H, H1=H1, w1=gravity(c, sph, pk)[0])
+                         F=F, F1=F1, H=H, H1=H1, w1=gravity(c, sph, pk)[0], u=mo.u[i])
             assert set(state) == set(STATE_ARGS)
             args = {**known, **state}
             terms = [f.force.py_func(**{n: args[n] for n in inspect.signature(f.force.py_func).parameters})

@@ -1,0 +1,165 @@
+"""Terms outside the catalogue (pipeline.diagnosis.discovery), on rigs the simulator does not know.
+
+The recordings with an effect outside the catalogue are simulated by scipy's
+solve_ivp on the paper's equations typed out once more in plain Python
+(benchmarks/python_model.py) with an extra torque of the test's own, not by
+the compiled simulator or the library's terms: the hidden laws below are not
+terms of the library either (a tanh where the library has an arctan, a
+saturating motor where it has u^3), so a match must come from the data.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from model.effects import TERMS, term_columns
+from model.params import paper_params
+from model.signatures import baseline, generalised_forces
+from model.voltage import VoltageProfile
+from pipeline.data.recording import EncoderResolution, InitialConditions, Recording, RecordingMeta
+from pipeline.data.runs import prepare_run
+from pipeline.data.simulation import quantise, reading
+from pipeline.diagnosis.discovery import FoundTerm, measured_twin, select_terms
+from pipeline.diagnosis.motion import measured_motion
+from pipeline.fit.config import paper_fit_config
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from benchmarks.python_model import make_rhs  # noqa: E402
+
+P = paper_params()
+CFG = paper_fit_config()
+U0 = (-10.8, -8.0, -6.5)
+RATE = 3124.0
+COUNTS = 4096
+
+
+def scipy_recording(u0, duration_s, extra=None, seed=0):
+    """A recording of the paper's model plus ``extra(y, u) -> (Q_theta, Q_phi)`` (N m), by solve_ivp (DOP853).
+
+    The extra torque enters Eq. 7's right-hand side as a generalised force:
+    the accelerations gain M^-1 Q. 4096 counts per revolution with 1e-4 rad of
+    white noise before the counter, mid-count readings.
+    """
+    v = P.values()
+    base = make_rhs(P, u0)
+
+    def f(t, y):
+        d = base(t, y)
+        if extra is None:
+            return d
+        q1, q2 = extra(y, u0)
+        th, ph = y[0], y[1]
+        # the mass matrix of Eq. 2, as python_model has it
+        a, b, b1 = v["a"], v["b"], v["b1"]
+        s, c = math.sin(th), math.cos(th)
+        G = 1.0 / math.sqrt(1.0 - (a / b) ** 2 * s ** 2)
+        F = (1 + a / b * G * c) * s
+        F1 = (1 + a * b1 / b ** 2 * G * c) * s
+        m11 = (v["I_O"] + a ** 2 * (F ** 2 * (v["m"] + v["m_s"]) + F1 ** 2 * v["m_b"])
+               + a ** 2 / b ** 2 * c ** 2 * ((b - b1) ** 2 * v["m_b"] + G ** 2 * v["I_b"]))
+        m12 = -a * v["m"] * v["r"] * F * math.cos(ph)
+        m22 = v["I"] + v["m"] * v["r"] ** 2
+        det = m11 * m22 - m12 * m12
+        return [d[0], d[1], d[2] + (m22 * q1 - m12 * q2) / det, d[3] + (m11 * q2 - m12 * q1) / det]
+
+    t = np.arange(int(duration_s * RATE)) / RATE
+    sol = solve_ivp(f, (0.0, t[-1]), [-math.pi / 2, 0.0, 0.0, 0.0], method="DOP853", t_eval=t, rtol=1e-10,
+                    atol=1e-10)
+    assert sol.success
+    rng = np.random.default_rng(seed)
+    th = reading(quantise(sol.y[0] + 1e-4 * rng.standard_normal(len(t)), COUNTS), COUNTS)
+    ph = reading(quantise(sol.y[1] + 1e-4 * rng.standard_normal(len(t)), COUNTS), COUNTS)
+    meta = RecordingMeta(source="simulated", sample_rate_hz=RATE, voltage_profile=VoltageProfile.step(u0).to_json(),
+                         initial=InitialConditions(float(th[0]), float(ph[0]), 0.0, 0.0),
+                         encoder=EncoderResolution(COUNTS, COUNTS), params="")
+    return Recording(time_s=t, theta_rad=th, phi_rad=ph, voltage_V=np.full(len(t), u0), meta=meta)
+
+
+def selection(extra, duration_s=10.0):
+    runs = [prepare_run(scipy_recording(u, duration_s, extra), CFG, source=f"{u} V") for u in U0]
+    motions = [measured_motion(r, 0.04, 4) for r in runs]
+    twins = [measured_motion(measured_twin(r, CFG, P, seed=5), 0.04, 4) for r in runs]
+    return select_terms(P, motions, reference=twins), motions
+
+
+def predicted(terms: tuple[FoundTerm, ...], motion, row: str) -> np.ndarray:
+    cols = term_columns(baseline(P, motion))
+    keys = [t.key for t in TERMS]
+    out = np.zeros(len(motion))
+    for ft in terms:
+        if ft.term.row == row:
+            out += ft.coefficient * cols[:, keys.index(ft.term.key)]
+    return out
+
+
+def test_the_found_terms_force_is_its_columns():
+    rng = np.random.default_rng(3)
+    coef = {t.key: float(rng.uniform(-1, 1) * t.size) for t in TERMS}
+    params = P.with_effect("found-terms", scale=1.0, **coef)
+    runs = [prepare_run(scipy_recording(-9.0, 3.0), CFG, source="-9 V")]
+    mo = measured_motion(runs[0], 0.04, 1)
+    q1, q2 = generalised_forces(params, mo)
+    cols = term_columns(baseline(P, mo))
+    c = np.array([coef[t.key] for t in TERMS])
+    theta = np.array([t.row == "theta" for t in TERMS])
+    assert np.allclose(q1, cols[:, theta] @ c[theta], rtol=1e-12, atol=1e-15)
+    assert np.allclose(q2, cols[:, ~theta] @ c[~theta], rtol=1e-12, atol=1e-15)
+    assert np.ptp(q1) > 0 and np.ptp(q2) > 0
+
+
+def test_no_term_is_found_on_the_papers_own_model():
+    """The derivative filter leaves 7e-4 N m of sin(2 theta) on any motion: the twin takes it out."""
+    sel, _ = selection(None)
+    assert sel.terms == ()
+
+
+def test_a_guide_that_drags_more_at_one_end_is_found_as_friction_along_the_guide():
+    # a friction force of 0.2 N xi against the slider's motion, with a tanh for a sign (the library's is arctan)
+    a, b = P.a, P.b
+
+    def extra(y, u):
+        s, c = math.sin(y[0]), math.cos(y[0])
+        G = 1.0 / math.sqrt(1.0 - (a / b) ** 2 * s ** 2)
+        F = (1 + a / b * G * c) * s
+        xi = c + (b / a) * (1.0 / G - 1.0)
+        fx = -0.2 * xi * math.tanh(-a * F * y[2] / 0.005)
+        return fx * (-a * F), 0.0
+
+    sel, _ = selection(extra)
+    keys = [ft.term.key for ft in sel.terms]
+    assert "t_xi_sgn" in keys and len(keys) <= 3
+    ft = sel.terms[keys.index("t_xi_sgn")]
+    assert ft.coefficient == pytest.approx(0.2, rel=0.1) and ft.z > sel.z_critical
+    assert ft.describe().startswith("a torque of (2.") and ft.describe().endswith("xi on the crank")
+
+
+def test_a_motor_that_saturates_is_found_as_a_torque_that_grows_slower_than_the_voltage():
+    # K_M u_s tanh(u / u_s) instead of K_M u: 20 V of saturation voltage, a 10 % deficit at 10.8 V
+    u_s = 20.0
+
+    def extra(y, u):
+        return P.K_M * (u_s * math.tanh(u / u_s) - u), 0.0
+
+    sel, motions = selection(extra)
+    keys = [ft.term.key for ft in sel.terms]
+    assert keys and set(keys) <= {"t_1", "t_u3", "t_thd_abs"} and "t_u3" in keys
+    for u, mo in zip(U0, motions):  # the torque the terms give, run by run, against the hidden one
+        true = P.K_M * (u_s * math.tanh(u / u_s) - u)
+        assert np.mean(predicted(sel.terms, mo, "theta")) == pytest.approx(true, rel=0.15)
+
+
+def test_a_twice_per_turn_crank_torque_is_found_with_its_phase():
+    # a bent shaft: 2e-3 N m sin(2 theta + 0.5)
+    def extra(y, u):
+        return 2e-3 * math.sin(2 * y[0] + 0.5), 0.0
+
+    sel, _ = selection(extra)
+    got = {ft.term.key: ft.coefficient for ft in sel.terms}
+    assert set(got) == {"t_sin2", "t_cos2"}
+    assert got["t_sin2"] == pytest.approx(2e-3 * math.cos(0.5), rel=0.05)
+    assert got["t_cos2"] == pytest.approx(2e-3 * math.sin(0.5), rel=0.05)
