@@ -592,7 +592,9 @@ def term_values(thd, phd, s, c, sph, cph, G, F, a, b, u):
             1.0, cph, 2.0 * sph * cph, phd * abs(phd), phd * phd * phd, thd)
 
 
-@njit(**_JIT, inline='always')
+# Not inlined: seventeen terms written into every stage of the integrator doubled its compile time (64 s
+# to 121 s on this machine); a call with scalar arguments costs a few ns, and only while it is on.
+@njit(**_JIT)
 def _found_terms_force(thd, phd, s, c, sph, cph, G, F, a, b, u, scale, t_1, t_sin1, t_cos1, t_sin2, t_cos2,
                        t_thd_abs, t_u_sin1, t_u_cos1, t_u3, t_xi_sgn, t_xi2_sgn, p_1, p_cos1, p_sin2, p_phd_abs,
                        p_phd3, p_thd):
