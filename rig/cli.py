@@ -622,6 +622,8 @@ def demo_cmd(
     max_causes: int = typer.Option(None, "--max-causes", min=1, help="Causes the diagnosis names one after another "
                                    "at most (default: as many as effects hidden, to keep the demo short; rig "
                                    "diagnose goes on until a round names none)."),
+    candidates: str = typer.Option(None, "--candidates", help="Comma-separated effects the diagnosis tries "
+                                   "(default: the whole catalogue; fewer is quicker)."),
     design: bool = flag("--design", help="The loop of experiment design instead: a tie on three runs, the run "
                         "rig design proposes, recorded, the diagnosis on four; then a run to pin I_b."),
     force: bool = flag("--force", help="Run again over an existing demo directory."),
@@ -633,17 +635,18 @@ def demo_cmd(
     if design:
         from rig.demo_design import run_design_demo
 
-        if effect is not None or max_causes is not None:
-            raise RigError("--design hides its own case (rig/demo_design.py): no --effect or --max-causes",
-                           field="--design")
+        if effect is not None or max_causes is not None or candidates is not None:
+            raise RigError("--design hides its own case (rig/demo_design.py): no --effect, --max-causes or "
+                           "--candidates", field="--design")
         r = run_design_demo(out, duration_s=duration, speed=speed, force=force,
                             say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
         typer.echo(f"hidden: {r.hidden}; three runs: {r.cause_before or 'tie ' + ' / '.join(r.ambiguous_before)}; "
                    f"with the designed run: {r.cause_after or 'none'} ({'right' if r.right else 'wrong'}); "
                    f"open {r.page} ({_duration(time.perf_counter() - t0)})")
         return
+    names = tuple(c.strip() for c in candidates.split(",")) if candidates else None
     result = run_demo(out, effect=effect, seed=seed, duration_s=duration, speed=speed, rounds=rounds,
-                      max_causes=max_causes, force=force,
+                      max_causes=max_causes, candidates=names, force=force,
                       say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
     found = ", ".join(c["name"] for c in result.diagnosis["causes"]) or "none"
     typer.echo(f"hidden: {', '.join(result.effects) or 'none'} {result.truth}; found: {found} "

@@ -71,12 +71,13 @@ def shipped_rig_config() -> Path:
 
 
 def run_demo(out, *, effect: str | None = None, seed: int | None = None, duration_s: float = 20.0,
-             speed: float = 10.0, rounds: int = 2, max_causes: int | None = None, force: bool = False,
+             speed: float = 10.0, rounds: int = 2, max_causes: int | None = None,
+             candidates: tuple[str, ...] | None = None, force: bool = False,
              say: Callable[[str], None] = print) -> DemoResult:
     """Run the demo into directory ``out`` (see the module docstring).
 
     ``effect``: the effect to hide, several separated by commas (``"guide-tilt,air-drag"``), ``"none"``
-    for nothing, None for one at random.
+    for nothing, None for one at random. ``candidates``: the effects the diagnosis tries (None: all).
     """
     from pipeline.data.runs import load_runs
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
@@ -90,15 +91,19 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     out = Path(out)
     page = out / "index.html"
     refuse_existing(page, force, "the page of an earlier demo ")  # the demo writes it last: a finished demo
-    out.mkdir(parents=True, exist_ok=True)
     rng = random.Random(seed)
     if effect is None:
         effect = rng.choice(sorted(DEMO_EFFECTS))
     hidden_names = [] if effect == "none" else [e.strip() for e in effect.split(",") if e.strip()]
     for name in hidden_names:
         effect_by_name(name)
+        if name not in DEMO_EFFECTS:
+            raise RigError(f"the demo hides one of {', '.join(DEMO_EFFECTS)}", field="--effect")
     if len(set(hidden_names)) != len(hidden_names):
         raise RigError(f"an effect is named twice in {effect!r}", field="--effect")
+    for name in candidates or ():
+        effect_by_name(name)  # before minutes of acquisition, not after
+    out.mkdir(parents=True, exist_ok=True)  # and no directory for a demo refused
     truth = {name: dict(DEMO_EFFECTS[name]) for name in hidden_names}
     hidden = paper_params()
     for name, values in truth.items():
@@ -142,7 +147,8 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
 
     say("3/4 diagnosis: what the model gets wrong, the cause, the gain")
     t = time.perf_counter()
-    d = diagnose(runs, fit.params, config, DiagnoseSettings(max_causes=max_causes), progress=lambda s: say(f"    {s}"))
+    d = diagnose(runs, fit.params, config, DiagnoseSettings(candidates=candidates, max_causes=max_causes),
+                 progress=lambda s: say(f"    {s}"))
     if len(d.causes) == max_causes:
         say(f"    (the demo's search stopped at {max_causes} cause{'s' if max_causes > 1 else ''}, as many as it hid; "
             "rig diagnose goes on until a round names none)")

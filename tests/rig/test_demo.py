@@ -12,9 +12,10 @@ from rig.cli import app
 
 def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     out = tmp_path / "demo"
-    # one cause at most: the search for a second is the subject of tests/diagnosis (two hidden effects)
+    # one cause at most: the search for a second is the subject of tests/diagnosis (two hidden effects);
+    # two candidates, the hidden one and the one that shifts phi as well (the whole catalogue: the slow test)
     args = ["demo", "--effect", "phi-offset", "--duration", "6", "--rounds", "1", "--speed", "20", "--max-causes", "1",
-            "--out", str(out)]
+            "--candidates", "guide-tilt,phi-offset", "--out", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     report = json.loads((out / "diagnosis" / "report.json").read_text())
@@ -37,6 +38,18 @@ def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     assert again.exit_code != 0 and "--force" in again.output
     bad = CliRunner().invoke(app, ["demo", "--effect", "gremlins", "--out", str(tmp_path / "other")])
     assert bad.exit_code != 0 and "gremlins" in bad.output
+    bad = CliRunner().invoke(app, ["demo", "--candidates", "phi-offset,gremlins", "--out", str(tmp_path / "other")])
+    assert bad.exit_code != 0 and "gremlins" in bad.output and not (tmp_path / "other").exists()
+
+
+@pytest.mark.slow
+def test_rig_demo_with_the_whole_catalogue_finds_a_hidden_guide_tilt(tmp_path):
+    out = tmp_path / "demo"
+    result = CliRunner().invoke(app, ["demo", "--effect", "guide-tilt", "--duration", "10", "--speed", "20",
+                                      "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "diagnosis" / "report.json").read_text())
+    assert report["cause"] == "guide-tilt" and len(report["signatures"]) == 8
 
 
 @pytest.mark.slow  # two diagnoses, two designs, five acquisitions: some ten minutes on two cores
