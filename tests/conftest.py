@@ -3,12 +3,45 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 import threading
 import time
 import tty
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+# The compiled simulator takes about a minute per variant to compile on a cold numba cache (a fresh
+# checkout, CI). The session's first tests compile the 4-state RK45 kernel in this process; a second
+# process compiles the others into the disk cache meanwhile, on the second core, and this process
+# loads them from there when it first needs them (minutes later). Nothing depends on it: a kernel
+# not yet cached is compiled here as before. PENDULUM_RIG_NO_WARMUP=1 turns it off.
+_WARM = """
+from model.integrate import simulate
+from model.params import paper_params
+p = paper_params()
+simulate(p.with_effect("motor-inductance"), -9.0, t_span=(0, 0.1))
+simulate(p, -9.0, t_span=(0, 0.1), method="DOP853")
+simulate(p.with_effect("motor-inductance"), -9.0, t_span=(0, 0.1), method="DOP853")
+"""
+_warming: list[subprocess.Popen] = []
+
+
+def pytest_sessionstart(session):
+    if os.environ.get("PENDULUM_RIG_NO_WARMUP") or os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    root = Path(__file__).resolve().parents[1]
+    _warming.append(subprocess.Popen([sys.executable, "-c", _WARM], cwd=root, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    for proc in _warming:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
 
 
 class AnalyticPlant:
