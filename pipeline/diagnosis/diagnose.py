@@ -352,8 +352,9 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     """The cause: the best candidate significant at the family-wise level, unless another ties with it.
 
     Significant against the noise (all runs) and confirmed on runs left out
-    of the fit: consistently better revolution by revolution (z), and better
-    on most left-out runs. Not "lower total held-out F_O": with runs in
+    of the fit: consistently better revolution by revolution (z), better on
+    most left-out runs, and with a magnitude the fit determines (its headline
+    more than z_crit standard errors from zero). Not "lower total held-out F_O": with runs in
     different regimes one left-out run can be a regime the others do not
     cover, and its extrapolation error, not the effect, then decides the
     total (docs/diagnose.md); so the best is the significant candidate of
@@ -362,7 +363,16 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     """
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
     notes = []
-    significant = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and float(np.median(c.run_gains)) > 0]
+    gaining = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and float(np.median(c.run_gains)) > 0]
+    # and a size the fit determines: a gain with a magnitude indistinguishable from zero is the extra
+    # parameter bending the fit, not the effect (seen: air drag of 1.8e-8 +- 1e-7 N m s^2 named with
+    # z = 4.3 on a rig whose missing torque was u sin(theta), docs/diagnose.md)
+    significant = [c for c in gaining if abs(c.magnitude) > z_crit * c.magnitude_se]
+    for c in gaining:
+        if c not in significant:
+            head = effect_by_name(c.effect).param(effect_by_name(c.effect).headline)
+            notes.append(f"{c.effect} gains on held-out runs (z = {c.z:.1f}) but its size is not determined "
+                         f"({head.key} = {c.magnitude:.3g} +- {c.magnitude_se:.2g} {head.unit}): not named")
     cause, ambiguous = None, ()
     if significant:
         # the most consistent gain, not the largest total: with a second effect in the data, or runs in

@@ -249,3 +249,27 @@ def test_two_hidden_effects_are_both_named_one_after_the_other():
     assert drag.gain_percent > 0 and drag.z > d.rounds[1].z_critical
     assert set(d.extended.effects) == {"guide-tilt", "air-drag"} and d.rounds[1].base_effects == ("guide-tilt",)
     assert not d.unexplained
+
+
+def _candidate(effect, z, magnitude, se, run_gains=(0.5, 0.5, 0.5)):
+    from pipeline.diagnosis.diagnose import Candidate
+    from pipeline.diagnosis.fits import Fit
+    from pipeline.diagnosis.motion import SignatureScore
+
+    fit = Fit(effect, P, 1e-4, (), np.zeros(0), np.zeros(0), 1, 0.0)
+    return Candidate(effect=effect, signature=SignatureScore(effect, 0.0, {}, ""), fit=fit, folds=(), held_out=(),
+                     objective=1e-3, gain=0.5, z=z, fit_gain=1.0, fit_z=100.0, magnitude=magnitude, magnitude_se=se,
+                     fold_magnitudes=(), screen_gain=0.0, run_gains=run_gains)
+
+
+def test_a_cause_needs_a_size_the_fit_determines():
+    from pipeline.diagnosis.diagnose import decide
+
+    settings = DiagnoseSettings()
+    names = ["a", "b", "c"]
+    determined = decide([_candidate("air-drag", 10.0, 2e-5, 1e-7)], settings, names)
+    assert determined.cause == "air-drag"
+    # the case seen: a held-out gain with z above the critical value, a magnitude of 0.2 standard errors
+    loose = decide([_candidate("air-drag", 4.3, 1.8e-8, 1e-7)], settings, names)
+    assert loose.cause is None and loose.ambiguous == ()
+    assert any("air-drag" in n and "not determined" in n for n in loose.notes)
