@@ -142,7 +142,7 @@ def _physical_ols(X, y, blocks, scale, active):
 
 
 def select_terms(params: Params, motions: Sequence[Motion], alpha: float = 1e-3,
-                 reference: Sequence[Motion] = ()) -> TermSelection:
+                 reference: Sequence[Motion] = (), reference_params: Params | None = None) -> TermSelection:
     """The library's terms that the residual of ``params``'s model on ``motions`` supports (module docstring).
 
     alpha: the family-wise false-alarm rate over the library (each term is
@@ -150,10 +150,12 @@ def select_terms(params: Params, motions: Sequence[Motion], alpha: float = 1e-3,
     with ``params`` and measured as the rig measures (``measured_twin``): the
     derivative filter leaves a residual of its own on any motion (on this
     rig's runs it looks like 7e-4 N m of sin(2 theta)), and a term counts only
-    by what it adds over that.
+    by what it adds over that. reference_params: the model the twins were
+    simulated with (default ``params``); their residual is taken at it, so
+    that the twins show the filter and not the difference between two models.
     """
     y, X, blocks, _ = _design(params, motions)
-    ref = _design(params, reference) if reference else None
+    ref = _design(reference_params or params, reference) if reference else None
     z_crit = float(stats.norm.isf(alpha / (2 * N_TERMS)))
     scale = np.sqrt(np.sum(X * X, axis=0))
     active = list(np.flatnonzero(scale > 0))
@@ -243,7 +245,8 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
     selections = [(model.params, select_terms(model.params, motions, alpha, reference=twins))]
     for ref in references:
         if ref != model.params:
-            selections.append((ref, select_terms(ref, motions, alpha, reference=twins)))
+            selections.append((ref, select_terms(ref, motions, alpha, reference=twins,
+                                                 reference_params=model.params)))
     z_crit = float(stats.norm.isf(alpha))
     selections = [(p, sel) for p, sel in selections if sel.terms]
     if not selections:
