@@ -353,8 +353,9 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
 
     Significant against the noise (all runs) and confirmed on runs left out
     of the fit: consistently better revolution by revolution (z), better on
-    most left-out runs, and with a magnitude the fit determines (its headline
-    more than z_crit standard errors from zero). Not "lower total held-out F_O": with runs in
+    most left-out runs; the best of those (ties aside) is named only with a
+    magnitude the fit determines (its headline more than z_crit standard
+    errors from zero). Not "lower total held-out F_O": with runs in
     different regimes one left-out run can be a regime the others do not
     cover, and its extrapolation error, not the effect, then decides the
     total (docs/diagnose.md); so the best is the significant candidate of
@@ -363,16 +364,7 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     """
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
     notes = []
-    gaining = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and float(np.median(c.run_gains)) > 0]
-    # and a size the fit determines: a gain with a magnitude indistinguishable from zero is the extra
-    # parameter bending the fit, not the effect (seen: air drag of 1.8e-8 +- 1e-7 N m s^2 named with
-    # z = 4.3 on a rig whose missing torque was u sin(theta), docs/diagnose.md)
-    significant = [c for c in gaining if abs(c.magnitude) > z_crit * c.magnitude_se]
-    for c in gaining:
-        if c not in significant:
-            head = effect_by_name(c.effect).param(effect_by_name(c.effect).headline)
-            notes.append(f"{c.effect} gains on held-out runs (z = {c.z:.1f}) but its size is not determined "
-                         f"({head.key} = {c.magnitude:.3g} +- {c.magnitude_se:.2g} {head.unit}): not named")
+    significant = [c for c in cands if c.fit_z > z_crit and c.z > z_crit and float(np.median(c.run_gains)) > 0]
     cause, ambiguous = None, ()
     if significant:
         # the most consistent gain, not the largest total: with a second effect in the data, or runs in
@@ -380,10 +372,17 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
         best = max(significant, key=lambda c: c.z)
         ties = [other.effect for other in significant
                 if other is not best and paired_z(other.held_out, best.held_out)[0] < settings.tie_z]
+        head = effect_by_name(best.effect).param(effect_by_name(best.effect).headline)
         if ties:
             ambiguous = (best.effect, *ties)
             notes.append(f"{' and '.join(ambiguous)} explain the held-out runs equally well (their difference "
                          f"is below z = {settings.tie_z:g}); the data cannot tell them apart, so no cause is named")
+        elif not abs(best.magnitude) > z_crit * best.magnitude_se:
+            # a gain with a size indistinguishable from zero is the extra parameter bending the fit, not the
+            # effect (seen: air drag of 1.8e-8 +- 1e-7 N m s^2 at z = 4.3 on a rig whose missing torque was
+            # u sin(theta), docs/diagnose.md); judged after the ties, so it can only withhold a name
+            notes.append(f"{best.effect} gains on held-out runs (z = {best.z:.1f}) but its size is not determined "
+                         f"({head.key} = {best.magnitude:.3g} +- {best.magnitude_se:.2g} {head.unit}): not named")
         else:
             cause = best.effect
     for c in cands:

@@ -273,3 +273,14 @@ def test_a_cause_needs_a_size_the_fit_determines():
     loose = decide([_candidate("air-drag", 4.3, 1.8e-8, 1e-7)], settings, names)
     assert loose.cause is None and loose.ambiguous == ()
     assert any("air-drag" in n and "not determined" in n for n in loose.notes)
+
+
+def test_an_undetermined_best_candidate_withholds_the_name_and_does_not_break_its_tie():
+    """Judged after the ties: the tie of three seen with a saturating motor (air drag best, undetermined) must
+    stay a tie, not become the second best named alone."""
+    from pipeline.diagnosis.diagnose import decide
+
+    a = _candidate("air-drag", 60.0, 2.0e-6, 8.6e-7)
+    b = _candidate("crank-imbalance", 52.0, 2.9e-4, 2.1e-5)
+    same = decide([a, b], DiagnoseSettings(tie_z=1e9), ["a", "b", "c"])  # everything ties
+    assert same.cause is None and set(same.ambiguous) == {"air-drag", "crank-imbalance"}
