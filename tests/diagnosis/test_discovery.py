@@ -163,3 +163,47 @@ def test_a_twice_per_turn_crank_torque_is_found_with_its_phase():
     assert set(got) == {"t_sin2", "t_cos2"}
     assert got["t_sin2"] == pytest.approx(2e-3 * math.cos(0.5), rel=0.05)
     assert got["t_cos2"] == pytest.approx(2e-3 * math.sin(0.5), rel=0.05)
+
+
+def _guide_friction(y, u):
+    a, b = P.a, P.b
+    s, c = math.sin(y[0]), math.cos(y[0])
+    G = 1.0 / math.sqrt(1.0 - (a / b) ** 2 * s ** 2)
+    F = (1 + a / b * G * c) * s
+    xi = c + (b / a) * (1.0 / G - 1.0)
+    return -0.2 * xi * math.tanh(-a * F * y[2] / 0.005) * (-a * F), 0.0
+
+
+OUTSIDE = {
+    "guide friction 0.2 N xi": (_guide_friction, {"t_xi_sgn"}),
+    "motor saturating at 20 V": (lambda y, u: (P.K_M * (20.0 * math.tanh(u / 20.0) - u), 0.0), {"t_u3"}),
+    "bent shaft 2e-3 N m sin(2 theta + 0.5)": (lambda y, u: (2e-3 * math.sin(2 * y[0] + 0.5), 0.0),
+                                               {"t_sin2", "t_cos2"}),
+}
+
+
+_MOTOR_KNOWN = pytest.mark.xfail(strict=False, reason=(
+    "known (issue 11): a saturating motor is a constant torque per step run, which crank-imbalance, guide-tilt "
+    "and air-drag mimic on three steps: they tied (or, with the size rule judged before the ties, imbalance was "
+    "named), and the discovery found 1 and u^3 with sin/cos theta standing in; it needs more voltages or a ramp"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_MOTOR_KNOWN) if n.startswith("motor") else n
+                                  for n in OUTSIDE])
+def test_the_diagnosis_finds_an_effect_outside_the_catalogue_as_terms(name, capsys):
+    """The whole diagnosis on 20 s runs of a rig with a law no catalogue effect has: found as terms of the
+    library, the residual at the noise, and no catalogue effect named in its place."""
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.diagnosis.report import report_json, summary_lines
+
+    extra, expected = OUTSIDE[name]
+    runs = [prepare_run(scipy_recording(u, 20.0, extra), CFG, source=f"{u} V") for u in U0]
+    d = diagnose(runs, P, CFG, DiagnoseSettings())
+    with capsys.disabled():
+        print(f"\n{name}:\n  " + "\n  ".join(summary_lines(d)) + f"\n  seconds {d.seconds}")
+    report = report_json(d, None)
+    assert report["discovered"] is not None and report["discovered"]["accepted"], report["discovered"]
+    assert expected <= {t["key"] for t in report["discovered"]["terms"]}
+    assert report["unexplained"] is False
+    assert report["cause"] is None, "a catalogue effect named for a law outside the catalogue"
