@@ -184,8 +184,9 @@ OUTSIDE = {
 
 _MOTOR_KNOWN = pytest.mark.xfail(strict=False, reason=(
     "known (issue 11): a saturating motor is a constant torque per step run, which crank-imbalance, guide-tilt "
-    "and air-drag mimic on three steps: they tied (or, with the size rule judged before the ties, imbalance was "
-    "named), and the discovery found 1 and u^3 with sin/cos theta standing in; it needs more voltages or a ramp"))
+    "and air-drag mimic on three steps (they tie: no cause named, correctly); the discovery finds 1 and u^3, "
+    "the right family, but the ODE fit trades the constant against the friction parameters and one left-out "
+    "run is predicted 300 times worse; the residual stays above the noise. It needs more voltages or a ramp"))
 
 
 @pytest.mark.slow
