@@ -39,7 +39,8 @@ from pipeline.data.reports import write_json
 from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries, angle_series, uniform_grid
 from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
-from pipeline.dynamics.orbits import Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum
+from pipeline.dynamics.orbits import (Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum,
+                                      require_seconds)
 from pipeline.fit.objective import run_integral  # F_O of Eq. 8
 
 if TYPE_CHECKING:
@@ -191,6 +192,7 @@ def compare(run: Run, params: Params, config: FitConfig, *, transient_s: float =
     transient_s: the statistics (K, spectra, sections, crank speed) use the
     time after it, s. rtol: the simulation's tolerances.
     """
+    require_seconds(transient_s, "transient_s")
     rec = run.recording
     enc = rec.meta.encoder
     resolution = 0.0 if enc is None else 2 * math.pi / enc.phi_counts_per_rev

@@ -15,6 +15,7 @@ See docs/chaos.md.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +24,12 @@ from scipy.spatial import cKDTree
 
 from model.errors import RigError
 from pipeline.dynamics.chaos import phi_on_circle, wrap_angle, zero_one_test
+
+
+def require_seconds(value: float, field: str) -> None:
+    """RigError unless ``value`` is a finite time of at least 0 s (a transient, a confirmation time)."""
+    if not (value >= 0 and math.isfinite(value)):
+        raise RigError(f"must be >= 0 s, got {value!r}", field=field)
 
 TWO_PI = 2 * np.pi
 # A spectral peak lies on a harmonic if within this many frequency bins of it:

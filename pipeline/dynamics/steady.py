@@ -22,7 +22,7 @@ from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections,
 from model.params import Params
 from pipeline.dynamics.chaos import phi_on_circle
 from pipeline.dynamics.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
-                             power_spectrum)
+                             power_spectrum, require_seconds)
 from pipeline.data.signals import uniform_grid
 from pipeline.data.reports import write_json
 
@@ -90,8 +90,7 @@ def settle(params: Params, u0_V: float, y0=None, *, transient_s: float = SWEEP_T
     Sections only (``rate_hz=0``): the fast path of the simulator. The time
     origin is the voltage step, t = 0. Raises RigError if the crank does not turn.
     """
-    if not (transient_s >= 0 and math.isfinite(transient_s)):
-        raise RigError(f"must be >= 0 s, got {transient_s!r}", field="transient_s")
+    require_seconds(transient_s, "transient_s")
     if int(revolutions) < 8:
         raise RigError(f"must be at least 8 (classifying needs points), got {revolutions!r}",
                        field="revolutions")

@@ -157,3 +157,9 @@ def test_toml_that_is_not_utf8(tmp_path, run_h5, command):
     (tmp_path / "latin1.toml").write_bytes(NOT_UTF8)
     args = [a.format(t=tmp_path / "latin1.toml", run=run_h5) for a in command]
     one_red_line(rig(tmp_path, *args), "latin1.toml", "UTF-8")
+
+
+def test_a_negative_transient_is_refused_by_compare_as_by_orbit(tmp_path):
+    rec = write_recording(tmp_path / "run.h5", spinning(4.0, turns_per_s=-1.5))
+    one_red_line(rig(tmp_path, "compare", rec, "--transient", "-5"), "transient_s", ">= 0 s")
+    one_red_line(rig(tmp_path, "orbit", "--u0", "-9", "--transient", "-5"), "transient_s", ">= 0 s")
