@@ -105,11 +105,11 @@ def _row_blocks(n: int, t: np.ndarray) -> np.ndarray:
 
 
 def _design(params: Params, motions: Sequence[Motion]):
-    """Weighted residual y, library X, block labels and run labels, stacked over runs and both rows."""
-    ys, xs, blocks, runs = [], [], [], []
+    """Weighted residual y, library X and block labels, stacked over runs and both rows."""
+    ys, xs, blocks = [], [], []
     theta = np.array([t.row == "theta" for t in TERMS])
     next_block = 0
-    for k, mo in enumerate(motions):
+    for mo in motions:
         r1, r2 = model_residual(params, mo)
         w1, w2 = hf_weight(r1), hf_weight(r2)
         cols = term_columns(baseline(params, mo))
@@ -120,8 +120,7 @@ def _design(params: Params, motions: Sequence[Motion]):
         xs += [x1, x2]
         blocks += [next_block + b, next_block + b.max() + 1 + b]
         next_block += 2 * (int(b.max()) + 1)
-        runs += [np.full(len(mo), k), np.full(len(mo), k)]
-    return np.concatenate(ys), np.vstack(xs), np.concatenate(blocks), np.concatenate(runs)
+    return np.concatenate(ys), np.vstack(xs), np.concatenate(blocks)
 
 
 def _ols(X: np.ndarray, y: np.ndarray, blocks: np.ndarray):
@@ -154,7 +153,7 @@ def select_terms(params: Params, motions: Sequence[Motion], alpha: float = 1e-3,
     simulated with (default ``params``); their residual is taken at it, so
     that the twins show the filter and not the difference between two models.
     """
-    y, X, blocks, _ = _design(params, motions)
+    y, X, blocks = _design(params, motions)
     ref = _design(reference_params or params, reference) if reference else None
     z_crit = float(stats.norm.isf(alpha / (2 * N_TERMS)))
     scale = np.sqrt(np.sum(X * X, axis=0))
