@@ -1,17 +1,6 @@
-"""The compiled simulator: Dormand-Prince with dense output and Poincare sections.
+"""A frozen copy of model/integrate.py at 21da5d2 (2026-12-18), before the speed work of issue 14.
 
-One entry point, :func:`simulate`, in the style of ``scipy.integrate.solve_ivp``;
-:func:`simulate_batch` runs many at once on all cores (the compiled kernel
-releases the GIL, so plain threads scale). Two methods, both with scipy's
-coefficients, error norms and step control: ``"RK45"``, Dormand-Prince 5(4)
-with its free 4th-order continuous extension (the default: on this system it
-reaches 1e-6 rad over 60 s with the fewest evaluations), and ``"DOP853"``,
-Hairer's 8(5,3) with its 7th-order extension (for tight tolerances).
-
-Error control judges angles on the circle: the scale of theta and phi is
-``atol + rtol * pi`` (absolute), not relative to the unwrapped angle, which
-grows by 2 pi every revolution and would loosen the tolerance as the run goes
-on. Velocities and extra states use ``atol + rtol * |y|`` as scipy does.
+benchmarks/bench_simulator.py times it beside the simulator of today in the same run.
 """
 from __future__ import annotations
 
@@ -31,6 +20,9 @@ from model.errors import RigError
 from model.layout import DELTA_PHI, DELTA_THETA, pack
 from model.params import Params
 from model.voltage import VoltageProfile, as_profile, segment, voltage_at
+
+__all__ = ["simulate", "simulate_batch", "initial_state", "default_workers", "SimResult", "Sections", "PAPER_Y0",
+           "PAPER_RATE_HZ", "DEFAULT_METHOD", "DEFAULT_RTOL", "DEFAULT_ATOL", "METHODS"]
 
 # The paper's initial conditions (Sect. 3): theta_0 = -pi/2 rad (printed as
 # "rad/s", a slip of units), phi_0 = 0 rad, both at rest.
@@ -101,36 +93,40 @@ def _eval(y, p, u, K, s):
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
-    """One step of size h from (t, y) with y'(t) in K[0]; fills K, y_new; returns the error norm."""
-    n = y.shape[0]
+def _stage(A, C, s, t, y, h, p, ua, du, ta, K, ytmp, n):
+    """Row s of K: the slope at y + h sum_j A[s, j] K[j], t + C[s] h."""
+    for i in range(n):
+        acc = 0.0
+        for j in range(s):
+            acc += A[s, j] * K[j, i]
+        ytmp[i] = y[i] + h * acc
+    _eval(ytmp, p, ua + du * (t + C[s] * h - ta), K, s)
+
+
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
+def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol, n):
+    """One step of size h from (t, y) with y'(t) in K[0]; fills K, y_new; returns the error norm.
+
+    method and n are compile-time constants of the kernel (see :func:`_kernel`). The
+    stages stay one loop around one inlined right-hand side: written out, each
+    stage would inline its own copy and numba's compile time and memory grow
+    past minutes and gigabytes.
+    """
     ns = _NS45 if method == RK45 else _NS
+    A = _A45 if method == RK45 else _A
+    C = _C45 if method == RK45 else _C
+    Bw = _B45 if method == RK45 else _B
     for s in range(1, ns + 1):
         if s < ns:
-            for i in range(n):
-                acc = 0.0
-                if method == RK45:
-                    for j in range(s):
-                        acc += _A45[s, j] * K[j, i]
-                    ts = t + _C45[s] * h
-                else:
-                    for j in range(s):
-                        acc += _A[s, j] * K[j, i]
-                    ts = t + _C[s] * h
-                ytmp[i] = y[i] + h * acc
+            _stage(A, C, s, t, y, h, p, ua, du, ta, K, ytmp, n)
         else:  # the new point; its slope is row ns of K (first same as last)
             for i in range(n):
                 acc = 0.0
-                if method == RK45:
-                    for j in range(ns):
-                        acc += _B45[j] * K[j, i]
-                else:
-                    for j in range(ns):
-                        acc += _B[j] * K[j, i]
+                for j in range(ns):
+                    acc += Bw[j] * K[j, i]
                 y_new[i] = y[i] + h * acc
                 ytmp[i] = y_new[i]
-            ts = t + h
-        _eval(ytmp, p, ua + du * (ts - ta), K, s)
+            _eval(ytmp, p, ua + du * (t + h - ta), K, ns)
     if method == RK45:
         acc = 0.0
         for i in range(n):
@@ -156,13 +152,12 @@ def _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol):
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
-def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
+def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd, n):
     """The coefficients Fd of the continuous extension over the last step; returns the extra evaluations.
 
     RK45: Fd[r] = h (K^T P)[:, r], the power-basis coefficients of x^(r+1).
     DOP853: Fd[0..6] as scipy's Dop853DenseOutput, after three extra stages.
     """
-    n = y.shape[0]
     if method == RK45:
         for i in range(n):
             for r in range(4):
@@ -172,12 +167,7 @@ def _dense(method, t, y, y_new, h, p, ua, du, ta, K, ytmp, Fd):
                 Fd[r, i] = h * acc
         return 0
     for s in range(_NS + 1, _NSX):
-        for i in range(n):
-            acc = 0.0
-            for j in range(s):
-                acc += _A[s, j] * K[j, i]
-            ytmp[i] = y[i] + h * acc
-        _eval(ytmp, p, ua + du * (t + _C[s] * h - ta), K, s)
+        _stage(_A, _C, s, t, y, h, p, ua, du, ta, K, ytmp, n)
     for i in range(n):
         dlt = y_new[i] - y[i]
         Fd[0, i] = dlt
@@ -271,14 +261,66 @@ def _grow(ev, n_ev):
     return bigger
 
 
-@njit(cache=True, nogil=True, error_model='numpy')
-def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap,
-           max_steps, n_comp):
-    """Integrate from t0 to t1; returns the first n_comp state components on the grid t0 + i dt_out,
-    events and counters."""
-    n = y0.shape[0]
+# The integrator compiled once per method and number of states (4, or 5 with
+# motor-inductance): both are constants in each variant, so the loops over
+# components have a fixed length that the compiler unrolls and the other
+# method's branches are gone. Top-level functions, not closures made by a
+# factory: numba's disk cache of closures returning arrays fails on reload.
+def _variant(method, n):
     ns = _NS45 if method == RK45 else _NS
-    exponent = -1.0 / (_ERROR_ORDER[method] + 1)
+    return method, n, ns, -1.0 / (_ERROR_ORDER[method] + 1)
+
+
+_RK45_4 = _variant(RK45, 4)
+_RK45_5 = _variant(RK45, 5)
+_DOP853_4 = _variant(DOP853, 4)
+_DOP853_5 = _variant(DOP853, 5)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_rk45_4(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                  n_comp):
+    return _solve(_RK45_4[0], _RK45_4[1], _RK45_4[2], _RK45_4[3], p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first,
+                  n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_rk45_5(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                  n_comp):
+    return _solve(_RK45_5[0], _RK45_5[1], _RK45_5[2], _RK45_5[3], p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first,
+                  n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_dop853_4(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                    n_comp):
+    return _solve(_DOP853_4[0], _DOP853_4[1], _DOP853_4[2], _DOP853_4[3], p, kt, ku, ub, y0, t0, t1, rtol, atol,
+                  h_first, n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def _solve_dop853_5(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
+                    n_comp):
+    return _solve(_DOP853_5[0], _DOP853_5[1], _DOP853_5[2], _DOP853_5[3], p, kt, ku, ub, y0, t0, t1, rtol, atol,
+                  h_first, n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+
+
+_KERNELS = {(RK45, 4): _solve_rk45_4, (RK45, 5): _solve_rk45_5, (DOP853, 4): _solve_dop853_4,
+            (DOP853, 5): _solve_dop853_5}
+
+
+def _kernel(method: int, n: int):
+    """The compiled integrator for one method and n states: returns the first n_comp components on the
+    grid t0 + i dt_out, the events and the counters."""
+    try:
+        return _KERNELS[(method, n)]
+    except KeyError:
+        raise RigError(f"the simulator is compiled for 4 or 5 states, not {n}", field="effects") from None
+
+
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
+def _solve(method, n, ns, exponent, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events,
+           ev_cap, max_steps, n_comp):
     y = y0.copy()
     y_new = np.empty(n)
     ytmp = np.empty(n)
@@ -338,7 +380,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
                 if t_new >= seg_end or seg_end - t_new < min_step:
                     t_new = seg_end
                 h = t_new - t
-                err = _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol)
+                err = _step(method, t, y, h, p, ua, du, ta, K, ytmp, y_new, rtol, atol, n)
                 nfev += ns
                 if err < 1.0:
                     if err == 0.0:
@@ -371,7 +413,7 @@ def _solve(method, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out
             kb = math.floor((y_new[0] + th_off) / TWO_PI)
             crossed = want_events and ka != kb
             if crossed or (io < n_out and t0 + io * dt_out <= t_new):
-                nfev += _dense(method, t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd)
+                nfev += _dense(method, t, y, y_new, step_h, p, ua, du, ta, K, ytmp, Fd, n)
             if crossed:
                 up = kb > ka
                 kk = ka + 1 if up else ka
@@ -554,12 +596,13 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     else:
         edges = np.linspace(t0, t1, pieces + 1)
         bounds = [(a, b, 0) for a, b in zip(edges[:-1], edges[1:])]
+    solve = _kernel(code, n)
     outs, evs = [], []
     nfev = nsteps = nrej = 0
     status, h, y_fin, t_fin = STATUS_OK, 0.0, y, t0
     for k, (a, b, m) in enumerate(bounds):
-        out, ev, y_fin, t_fin, nf, ns, nr, status, h = _solve(
-            code, p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
+        out, ev, y_fin, t_fin, nf, ns, nr, status, h = solve(
+            p, kt, ku, profile.before_V, y_fin.copy(), a, b, float(rtol), float(atol), h, m, dt_out,
             bool(sections), 64, int(max_steps) - nsteps, n if velocities else 2)
         outs.append(out if k == 0 else out[:, 1:])
         evs.append(ev)
