@@ -32,8 +32,8 @@ from model.layout import DELTA_PHI, DELTA_THETA, pack
 from model.params import Params
 from model.voltage import VoltageProfile, as_profile, segment, voltage_at
 
-__all__ = ["simulate", "simulate_batch", "initial_state", "default_workers", "SimResult", "Sections", "PAPER_Y0",
-           "PAPER_RATE_HZ", "DEFAULT_METHOD", "DEFAULT_RTOL", "DEFAULT_ATOL", "METHODS"]
+__all__ = ["simulate", "simulate_batch", "map_threads", "initial_state", "default_workers", "SimResult", "Sections",
+           "PAPER_Y0", "PAPER_RATE_HZ", "DEFAULT_METHOD", "DEFAULT_RTOL", "DEFAULT_ATOL", "METHODS"]
 
 # The paper's initial conditions (Sect. 3): theta_0 = -pi/2 rad (printed as
 # "rad/s", a slip of units), phi_0 = 0 rad, both at rest.
@@ -273,47 +273,43 @@ def _grow(ev, n_ev):
 
 
 # The integrator compiled once per method and number of states (4, or 5 with
-# motor-inductance): both are constants in each variant, so the loops over
-# components have a fixed length that the compiler unrolls and the other
-# method's branches are gone. Top-level functions, not closures made by a
-# factory: numba's disk cache of closures returning arrays fails on reload.
-def _variant(method, n):
-    ns = _NS45 if method == RK45 else _NS
-    return method, n, ns, -1.0 / (_ERROR_ORDER[method] + 1)
-
-
-_RK45_4 = _variant(RK45, 4)
-_RK45_5 = _variant(RK45, 5)
-_DOP853_4 = _variant(DOP853, 4)
-_DOP853_5 = _variant(DOP853, 5)
+# motor-inductance). Each variant passes its method, state count, stage count
+# and step exponent as global constants, not items of a tuple: numba prunes the
+# branches of the other method only for a constant it can see (the 4-state
+# RK45 variant's cold compile: 95 s with both methods, 85 s with its own, on
+# this 2-core machine). Top-level functions,
+# not closures made by a factory: numba's disk cache of closures returning
+# arrays fails on reload.
+_EXP45 = -1.0 / (_ERROR_ORDER[RK45] + 1)
+_EXP853 = -1.0 / (_ERROR_ORDER[DOP853] + 1)
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
 def _solve_rk45_4(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
                   n_comp):
-    return _solve(_RK45_4[0], _RK45_4[1], _RK45_4[2], _RK45_4[3], p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first,
-                  n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+    return _solve(RK45, 4, _NS45, _EXP45, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out,
+                  want_events, ev_cap, max_steps, n_comp)
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
 def _solve_rk45_5(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
                   n_comp):
-    return _solve(_RK45_5[0], _RK45_5[1], _RK45_5[2], _RK45_5[3], p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first,
-                  n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+    return _solve(RK45, 5, _NS45, _EXP45, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out,
+                  want_events, ev_cap, max_steps, n_comp)
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
 def _solve_dop853_4(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
                     n_comp):
-    return _solve(_DOP853_4[0], _DOP853_4[1], _DOP853_4[2], _DOP853_4[3], p, kt, ku, ub, y0, t0, t1, rtol, atol,
-                  h_first, n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+    return _solve(DOP853, 4, _NS, _EXP853, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out,
+                  want_events, ev_cap, max_steps, n_comp)
 
 
 @njit(cache=True, nogil=True, error_model='numpy')
 def _solve_dop853_5(p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out, want_events, ev_cap, max_steps,
                     n_comp):
-    return _solve(_DOP853_5[0], _DOP853_5[1], _DOP853_5[2], _DOP853_5[3], p, kt, ku, ub, y0, t0, t1, rtol, atol,
-                  h_first, n_out, dt_out, want_events, ev_cap, max_steps, n_comp)
+    return _solve(DOP853, 5, _NS, _EXP853, p, kt, ku, ub, y0, t0, t1, rtol, atol, h_first, n_out, dt_out,
+                  want_events, ev_cap, max_steps, n_comp)
 
 
 _KERNELS = {(RK45, 4): _solve_rk45_4, (RK45, 5): _solve_rk45_5, (DOP853, 4): _solve_dop853_4,
@@ -659,15 +655,25 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+def map_threads(fn, items, workers: int | None = None) -> list:
+    """``[fn(item) for item in items]`` on ``workers`` threads (default: all cores), in order.
+
+    For work that releases the GIL (the compiled kernels here and in
+    pipeline.data.signals): the threads share the parameter sets and arrays,
+    nothing is copied between processes.
+    """
+    items = list(items)
+    workers = workers or default_workers()
+    if workers == 1 or len(items) <= 1:
+        return [fn(item) for item in items]
+    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+        return list(pool.map(fn, items))
+
+
 def simulate_batch(jobs, workers: int | None = None) -> list[SimResult]:
     """Run many simulations at once on all cores; ``jobs`` are dicts of :func:`simulate`'s arguments.
 
     The compiled kernel releases the GIL, so threads run in parallel without
     copying parameter sets between processes. Results come back in job order.
     """
-    jobs = list(jobs)
-    workers = workers or default_workers()
-    if workers == 1 or len(jobs) <= 1:
-        return [simulate(**job) for job in jobs]
-    with ThreadPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        return list(pool.map(lambda job: simulate(**job), jobs))
+    return map_threads(lambda job: simulate(**job), jobs, workers)
