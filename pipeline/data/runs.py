@@ -26,7 +26,7 @@ import numpy as np
 
 from model.effects import physical_state
 from model.errors import RigError
-from model.integrate import simulate_batch
+from model.integrate import map_threads, simulate
 from model.params import Params
 from model.voltage import VoltageProfile
 from pipeline.data.noise import recording_steps
@@ -320,8 +320,8 @@ class SimulationCounts:
     simulations: int = 0        # runs simulated
     extensions: int = 0         # simulations continued because they lagged their recording
     failures: int = 0           # simulations that failed
-    simulate_s: float = 0.0     # wall time in simulate_batch, s
-    signals_s: float = 0.0      # wall time in angle_series, s
+    simulate_s: float = 0.0     # time in the simulator, s, summed over the threads
+    signals_s: float = 0.0      # time in angle_series, s, summed over the threads
 
 
 def grid_time(t0_s: float, t_s: float, rate_hz: float) -> float:
@@ -368,49 +368,49 @@ def simulate_on_grids(requests: Sequence[tuple[Run, Params | None, AngleSeries]]
     out: list[AngleSeries | None] = [None] * len(requests)
     t_stop = [stop_time(run, grid) for run, _, grid in requests]
 
-    def job(k, t_span, y0=None):
-        run, params, _ = requests[k]
-        return run.job(params, t_span, rtol=rtol, atol=atol, y0=y0, max_steps_per_s=config.max_steps_per_s)
-
-    def batch(jobs):
-        if not jobs:
-            return []
+    def simulate_one(k, t_span, y0=None, before=None):
+        # simulated and put on its grid in one thread: both release the GIL
+        run, params, grid = requests[k]
         t0 = time.perf_counter()
-        results = simulate_batch(jobs, workers)
-        counts.simulate_s += time.perf_counter() - t0
-        counts.simulations += len(jobs)
-        return results
+        res = simulate(**run.job(params, t_span, rtol=rtol, atol=atol, y0=y0,
+                                 max_steps_per_s=config.max_steps_per_s))
+        t1 = time.perf_counter()
+        series = None
+        if res.success:
+            if before is None:
+                series = on_grid(run, grid, res.t, res.theta, res.phi, config)
+            else:  # a continuation of the simulation `before`
+                series = on_grid(run, grid, np.concatenate([before.t, res.t[1:]]),
+                                 np.concatenate([before.theta, res.theta[1:]]),
+                                 np.concatenate([before.phi, res.phi[1:]]), config)
+        return res, series, t1 - t0, time.perf_counter() - t1
+
+    def batch(tasks):
+        done = map_threads(lambda task: simulate_one(*task), tasks, workers)
+        counts.simulations += len(tasks)
+        counts.simulate_s += sum(d[2] for d in done)
+        counts.signals_s += sum(d[3] for d in done)
+        return done
 
     where = [k for k, (_, params, _) in enumerate(requests) if params is not None]
-    results = batch([job(k, (requests[k][0].t0_s, t_stop[k])) for k in where])
     short = []
-    t0 = time.perf_counter()
-    for k, res in zip(where, results):
-        run, _, grid = requests[k]
-        if not res.success:
+    for k, (res, series, _, _) in zip(where, batch([(k, (requests[k][0].t0_s, t_stop[k])) for k in where])):
+        if series is None:
             counts.failures += 1
             continue
-        out[k] = on_grid(run, grid, res.t, res.theta, res.phi, config)
-        if out[k].n_reached < len(out[k]) and config.margin > 0:
+        out[k] = series
+        if series.n_reached < len(series) and config.margin > 0:
             short.append((k, res))
-    counts.signals_s += time.perf_counter() - t0
     if not short:
         return out
-    jobs = []
+    tasks = []
     for k, res in short:
         run = requests[k][0]
         t_end = grid_time(run.t0_s, t_stop[k] + config.margin * (t_stop[k] - run.t0_s), run.rate_hz)
-        jobs.append(job(k, (t_stop[k], t_end), res.y_final))
-    more = batch(jobs)
-    counts.extensions += len(jobs)
-    t0 = time.perf_counter()
-    for (k, res), ext in zip(short, more):
-        run, _, grid = requests[k]
-        if not ext.success:
+        tasks.append((k, (t_stop[k], t_end), res.y_final, res))
+    counts.extensions += len(tasks)
+    for (k, _), (_, series, _, _) in zip(short, batch(tasks)):
+        if series is None:
             counts.failures += 1
-            out[k] = None
-            continue
-        out[k] = on_grid(run, grid, np.concatenate([res.t, ext.t[1:]]), np.concatenate([res.theta, ext.theta[1:]]),
-                         np.concatenate([res.phi, ext.phi[1:]]), config)
-    counts.signals_s += time.perf_counter() - t0
+        out[k] = series
     return out

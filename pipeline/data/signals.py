@@ -53,7 +53,7 @@ def _as_1d(name: str, values, n: int | None, source) -> np.ndarray:
     return arr
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _count_off_band(t, lo, hi):
     """How many steps t[k+1] - t[k] fall outside [lo, hi] (NaN counts as outside)."""
     n_off = 0
@@ -133,7 +133,7 @@ def _filter_step(x1, x2, v, e, ae, g1, g2):
     return e * x1 + g1 * v, e * x2 + (ae * x1 + g2 * v)  # the bracket is off the critical path
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def _filter_loop(theta, inv_dt, e, ae, g1, g2, omega0, out):
     x1 = omega0
     x2 = omega0
@@ -222,7 +222,7 @@ class AngleSeries:
         return self.prefix(n)
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def _angle_loop(t0, dt, theta, phi, e, ae, g1, g2, omega0, theta0, direction, step,
                 out_t, out_phi, out_om):
     """Filter theta and fill the angle grid by the first-arrival rule in one pass.
