@@ -15,8 +15,10 @@ on. Velocities and extra states use ``atol + rtol * |y|`` as scipy does.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -655,19 +657,55 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+_IN_MAP = threading.local()
+
+
+def _pool() -> ThreadPoolExecutor:
+    # one pool for the process: starting threads for each call cost more than
+    # a short simulation (2 ms against 2.6 ms for F_O on three 0.5 s runs)
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=max(1, default_workers() - 1),
+                                       thread_name_prefix="pendulum-rig")
+        return _POOL
+
+
 def map_threads(fn, items, workers: int | None = None) -> list:
     """``[fn(item) for item in items]`` on ``workers`` threads (default: all cores), in order.
 
     For work that releases the GIL (the compiled kernels here and in
     pipeline.data.signals): the threads share the parameter sets and arrays,
-    nothing is copied between processes.
+    nothing is copied between processes. The calling thread takes a share; the
+    others come from one pool kept for the process, and a call made from inside
+    a share runs in that thread, so nesting cannot deadlock the pool.
     """
     items = list(items)
-    workers = workers or default_workers()
-    if workers == 1 or len(items) <= 1:
+    n = min(workers or default_workers(), len(items), default_workers())
+    if n <= 1 or getattr(_IN_MAP, "active", False):
         return [fn(item) for item in items]
-    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
-        return list(pool.map(fn, items))
+    results = [None] * len(items)
+    take = itertools.count()  # next() is atomic under the GIL: each item goes to one thread
+
+    def share():
+        _IN_MAP.active = True
+        try:
+            for i in iter(take.__next__, None):
+                if i >= len(items):
+                    return
+                results[i] = fn(items[i])
+        finally:
+            _IN_MAP.active = False
+
+    others = [_pool().submit(share) for _ in range(n - 1)]
+    try:
+        share()
+    finally:
+        for f in others:
+            f.result()  # waits for every share, and raises what one raised
+    return results
 
 
 def simulate_batch(jobs, workers: int | None = None) -> list[SimResult]:

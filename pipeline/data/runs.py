@@ -303,7 +303,9 @@ def load_runs(paths: Sequence, config) -> list[Run]:
 # a run's simulation on its recording's angle grid
 
 
-PARALLEL_MIN_S = 10.0
+# Below it, three runs on two threads are no faster than one after another (F_O of the paper's three runs:
+# 0.91x at 0.5 s, 1.0x at 2 s, 1.1x at 5 s, benchmarks/bench_identify.py and docs/speed.md).
+PARALLEL_MIN_S = 3.0
 """s. Runs shorter than this are simulated one after another: measured on this 2-core machine (shared), an
 F_O of the three 5 s runs takes 3.2 ms serial and 4.0-4.3 ms with threads (each simulation ~1 ms, a thread
 pool's start and the contention cost more), while for the 60 s runs threads win (30 -> 16 ms idle,

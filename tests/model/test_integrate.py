@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from benchmarks.python_model import make_rhs
 from model.equations import accelerations, derivative, energy
 from model.errors import RigError
-from model.integrate import PAPER_Y0, simulate, simulate_batch
+from model.integrate import PAPER_Y0, default_workers, map_threads, simulate, simulate_batch
 from model.layout import pack
 from model.params import paper_params
 from model.voltage import VoltageProfile
@@ -161,6 +161,32 @@ def test_batch_equals_serial_runs():
         one = simulate(**job)
         np.testing.assert_array_equal(res.phi, one.phi)
         np.testing.assert_array_equal(res.sections.t, one.sections.t)
+
+
+def test_map_threads_keeps_the_order_runs_nested_calls_and_passes_errors_on():
+    import threading
+    import time as _time
+    seen = set()
+
+    def slow_square(i):
+        seen.add(threading.get_ident())
+        _time.sleep(0.002 * (i % 3))  # uneven work, so the threads finish out of order
+        return i * i
+
+    assert map_threads(slow_square, range(40), workers=2) == [i * i for i in range(40)]
+    assert len(seen) == min(2, default_workers())  # the calling thread and one from the pool
+    # a map inside a map runs in its thread: with a pool of one, a nested submit would wait forever
+    assert map_threads(lambda k: sum(map_threads(slow_square, range(k), workers=2)), range(6), workers=2) == [
+        sum(i * i for i in range(k)) for k in range(6)]
+
+    def fails_on_7(i):
+        if i == 7:
+            raise ValueError("seven")
+        return i
+
+    with pytest.raises(ValueError, match="seven"):
+        map_threads(fails_on_7, range(20), workers=2)
+    assert map_threads(fails_on_7, range(5), workers=2) == list(range(5))  # the pool still works
 
 
 @pytest.mark.parametrize("kwargs, field", [
