@@ -91,10 +91,11 @@ def main():
     (s_min, s_med), (p_min, p_med) = out["serial"], out["parallel"]
     print(f"one F_O on three 60 s runs: serial {s_min * 1e3:.1f} ms (median {s_med * 1e3:.1f}), "
           f"parallel {p_min * 1e3:.1f} ms (median {p_med * 1e3:.1f}): ratio {s_min / p_min:.2f}x")
-    for label in ("serial", "parallel"):
-        sim, sig, rest = out[label + "_split"]
-        print(f"  {label:8s} per evaluation: simulate {sim * 1e3:.1f} ms, signals {sig * 1e3:.1f} ms, "
-              f"rest {rest * 1e3:.2f} ms")
+    sim, sig, rest = out["serial_split"]
+    print(f"  serial   per evaluation: simulate {sim * 1e3:.1f} ms, signals {sig * 1e3:.1f} ms, rest {rest * 1e3:.2f} ms")
+    sim, sig, _ = out["parallel_split"]
+    print(f"  parallel per evaluation, summed over the threads (each run's signals overlap the other runs' "
+          f"simulations): simulate {sim * 1e3:.1f} ms, signals {sig * 1e3:.1f} ms")
     print(f"  the three simulations one after another: {with_out * 1e3:.1f} ms with samples at 3124 Hz, "
           f"{without * 1e3:.1f} ms without: the dense output is {1 - without / with_out:.0%} of the simulator's time")
     if not fit:
@@ -109,8 +110,8 @@ def main():
     for s in result.stages:
         st = s.stats
         print(f"  {s.stage.name:12s} {st.total_s:6.0f} s: {st.calls} F_O, {st.simulations} simulations "
-              f"({st.cache_hits} runs from the cache, {st.extensions} continued), simulate {st.simulate_s:.0f} s, "
-              f"signals {st.signals_s:.0f} s, rest {st.total_s - st.simulate_s - st.signals_s:.0f} s")
+              f"({st.cache_hits} runs from the cache, {st.extensions} continued); summed over the threads: "
+              f"simulate {st.simulate_s:.0f} s, signals {st.signals_s:.0f} s")
     polished = 0.0
     for s in result.stages:
         pol = s.polish
