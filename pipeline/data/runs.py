@@ -303,13 +303,10 @@ def load_runs(paths: Sequence, config) -> list[Run]:
 # a run's simulation on its recording's angle grid
 
 
-# Below it, three runs on two threads are no faster than one after another (F_O of the paper's three runs:
-# 0.91x at 0.5 s, 1.0x at 2 s, 1.1x at 5 s, benchmarks/bench_identify.py and docs/speed.md).
 PARALLEL_MIN_S = 3.0
-"""s. Runs shorter than this are simulated one after another: measured on this 2-core machine (shared), an
-F_O of the three 5 s runs takes 3.2 ms serial and 4.0-4.3 ms with threads (each simulation ~1 ms, a thread
-pool's start and the contention cost more), while for the 60 s runs threads win (30 -> 16 ms idle,
-36 -> 33 ms loaded)."""
+"""s. Runs shorter than this are simulated one after another: below it, F_O of the paper's three runs on two
+threads is no faster than one after another (measured on this 2-core machine with the process's thread pool:
+0.91x at 0.5 s, 0.79x at 1 s, 1.01x at 2 s, 1.11x at 5 s; for the 60 s runs 2.19x; docs/speed.md)."""
 
 _PAD_FRACTION = 0.01   # of the grid's duration: the simulation's lead over the recording's last grid time
 _PAD_S = 0.05          # s, and at least this
