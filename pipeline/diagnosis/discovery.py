@@ -47,7 +47,7 @@ from pipeline.fit.config import FitConfig
 from pipeline.fit.space import EFFECT_PREFIX
 
 __all__ = ["FoundTerm", "TermSelection", "Discovery", "select_terms", "measured_twin", "start_with_terms", "discover",
-           "EFFECT"]
+           "judge", "EFFECT"]
 
 EFFECT = "found-terms"
 BLOCK_S = 0.1   # rows within this much time are taken as correlated (the derivative filter's reach), s
@@ -97,6 +97,30 @@ class Discovery:
     z_critical: float
     accepted: bool                  # significant on held-out runs: the terms go into the extended model
     seconds: float
+    verdict: str = ""               # why they were refused (empty when accepted or nothing was found)
+
+
+def judge(z: float, fit_z: float, gain: float, gains, z_crit: float) -> tuple[bool, str]:
+    """Whether found terms join the model, and if not, why.
+
+    As for a catalogue candidate: the fit gains more than z_crit noise standard
+    deviations, the held-out improvement has z > z_crit and most left-out runs
+    are predicted better. And, since terms come from the residual of these very
+    runs and not from physics: the held-out F_O over all runs falls. Most runs
+    better and the total worse is a law that fits some operating points and
+    fails at another (seen: a saturating motor taken for 1 and u^3, total
+    held-out F_O 300 times the model's).
+    """
+    if not fit_z > z_crit:
+        return False, f"the refit gains only {fit_z:.1f} noise standard deviations (needs > {z_crit:.2f})"
+    if not z > z_crit:
+        return False, f"the held-out improvement has z = {z:.1f} (needs > {z_crit:.2f})"
+    if not float(np.median(gains)) > 0:
+        return False, "most left-out runs are predicted worse"
+    if not gain > 0:
+        return False, (f"the held-out F_O over all runs is {1 - gain:.3g} times the model's: the terms fit some "
+                       "runs and fail on another")
+    return True, ""
 
 
 def _row_blocks(n: int, t: np.ndarray) -> np.ndarray:
@@ -271,6 +295,7 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
     z, gain = paired_z(model_loo.held_out, loo.held_out)
     gains = run_gains(model_loo.held_out, loo.held_out)
     fit_z = (model.f - full.f) / noise_sd if noise_sd > 0 else math.inf
-    accepted = bool(z > z_crit and fit_z > z_crit and float(np.median(gains)) > 0)
+    accepted, verdict = judge(z, fit_z, gain, gains, z_crit)
     refit = tuple(FoundTerm(next(t for t in TERMS if t.key == k), _coef(full, k), _se(full, k)) for k in keys)
-    return Discovery(sel, full, loo, refit, gain, z, gains, fit_z, z_crit, accepted, time.perf_counter() - t0)
+    return Discovery(sel, full, loo, refit, gain, z, gains, fit_z, z_crit, accepted, time.perf_counter() - t0,
+                     verdict)

@@ -44,7 +44,8 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
         def term(ft):
             return dict(key=ft.term.key, row=ft.term.row, factor=ft.term.factor, unit=ft.term.unit,
                         coefficient=float(ft.coefficient), se=_finite(ft.se), text=ft.describe())
-        return dict(accepted=disc.accepted, terms=[term(t) for t in disc.terms],
+        return dict(accepted=disc.accepted, refused_because=disc.verdict or None,
+                    terms=[term(t) for t in disc.terms],
                     suggested=[term(t) for t in disc.selection.terms],
                     selection_z_critical=float(disc.selection.z_critical),
                     residual_share=_finite(disc.selection.explained),
@@ -153,6 +154,9 @@ def summary_lines(d: Diagnosis) -> list[str]:
         lines.append(f"found outside the catalogue (held-out gain {100 * disc.gain:.1f} %, z = {disc.z:.1f} > "
                      f"{disc.z_critical:.2f}):")
         lines.extend(f"  {t.describe()}" for t in disc.terms)
+    elif disc is not None and disc.verdict:
+        lines.append(f"terms found outside the catalogue ({', '.join(t.term.key for t in disc.terms)}) were "
+                     f"refused: {disc.verdict}")
     lines.append("what is left: " + ("a residual above the noise remains -- an effect outside the catalogue?"
                                      if d.unexplained else "the residual is at the noise level"))
     lines.extend(f"note: {n}" for n in d.notes)

@@ -24,7 +24,7 @@ from model.voltage import VoltageProfile
 from pipeline.data.recording import EncoderResolution, InitialConditions, Recording, RecordingMeta
 from pipeline.data.runs import prepare_run
 from pipeline.data.simulation import quantise, reading
-from pipeline.diagnosis.discovery import FoundTerm, measured_twin, select_terms
+from pipeline.diagnosis.discovery import FoundTerm, judge, measured_twin, select_terms
 from pipeline.diagnosis.motion import measured_motion
 from pipeline.fit.config import paper_fit_config
 
@@ -95,6 +95,20 @@ def predicted(terms: tuple[FoundTerm, ...], motion, row: str) -> np.ndarray:
         if ft.term.row == row:
             out += ft.coefficient * cols[:, keys.index(ft.term.key)]
     return out
+
+
+def test_found_terms_that_fail_on_one_run_in_total_are_refused():
+    z_crit = 3.09
+    # the saturating motor of the slow test below: z 91, two of three left-out runs better, the total 300 times worse
+    ok, why = judge(z=91.0, fit_z=400.0, gain=-299.0, gains=(0.6, 0.4, -2000.0), z_crit=z_crit)
+    assert not ok and "300 times" in why
+    assert judge(z=91.0, fit_z=400.0, gain=0.5, gains=(0.6, 0.4, -0.1), z_crit=z_crit) == (True, "")
+    # each of the other conditions refuses alone, and says which
+    for kwargs, words in ((dict(fit_z=2.0), "noise standard deviations"), (dict(z=1.0), "z = 1.0"),
+                          (dict(gains=(-0.1, -0.2, 0.9)), "predicted worse")):
+        args = dict(z=91.0, fit_z=400.0, gain=0.5, gains=(0.6, 0.4, 0.1), z_crit=z_crit) | kwargs
+        ok, why = judge(**args)
+        assert not ok and words in why
 
 
 def test_the_found_terms_force_is_its_columns():
@@ -186,7 +200,8 @@ _MOTOR_KNOWN = pytest.mark.xfail(strict=False, reason=(
     "known (issue 11): a saturating motor is a constant torque per step run, which crank-imbalance, guide-tilt "
     "and air-drag mimic on three steps (they tie: no cause named, correctly); the discovery finds 1 and u^3, "
     "the right family, but the ODE fit trades the constant against the friction parameters and one left-out "
-    "run is predicted 300 times worse; the residual stays above the noise. It needs more voltages or a ramp"))
+    "run is predicted 300 times worse, so the terms are refused (discovery.judge); the residual stays above the "
+    "noise. It needs more voltages or a ramp"))
 
 
 @pytest.mark.slow
