@@ -303,10 +303,11 @@ def load_runs(paths: Sequence, config) -> list[Run]:
 # a run's simulation on its recording's angle grid
 
 
-PARALLEL_MIN_S = 3.0
-"""s. Runs shorter than this are simulated one after another: below it, F_O of the paper's three runs on two
-threads is no faster than one after another (measured on this 2-core machine with the process's thread pool:
-0.91x at 0.5 s, 0.79x at 1 s, 1.01x at 2 s, 1.11x at 5 s; for the 60 s runs 2.19x; docs/speed.md)."""
+PARALLEL_MIN_S = 10.0
+"""s. Runs shorter than this are simulated one after another. With the process's thread pool, F_O of the
+paper's three runs on two threads against one after another measured 0.91x at 0.5 s, 0.79x at 1 s, 1.01x at
+2 s and 1.11-1.43x at 5 s, but the whole identification's first stage (5 s runs) took 221 s on threads
+against 176-206 s serial in other runs of this shared machine: no clear gain, so the limit stays (docs/speed.md)."""
 
 _PAD_FRACTION = 0.01   # of the grid's duration: the simulation's lead over the recording's last grid time
 _PAD_S = 0.05          # s, and at least this
