@@ -650,7 +650,7 @@ def demo_cmd(
                       say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
     found = ", ".join(c["name"] for c in result.diagnosis["causes"]) or "none"
     typer.echo(f"hidden: {', '.join(result.effects) or 'none'} {result.truth}; found: {found} "
-               f"({'right' if result.right else 'wrong'}); "
+               f"({result.outcome}); "
                f"open {result.page} ({_duration(time.perf_counter() - t0)})")
 
 

@@ -60,7 +60,25 @@ class DemoResult:
     @property
     def right(self) -> bool:
         """The causes named are the effects hidden, no more and no fewer."""
-        return sorted(c["name"] for c in self.diagnosis["causes"]) == sorted(self.effects)
+        return self.outcome == "right"
+
+    @property
+    def outcome(self) -> str:
+        """"right", "undecided" or "wrong": see :func:`outcome`."""
+        return outcome([c["name"] for c in self.diagnosis["causes"]], self.diagnosis.get("ambiguous") or (),
+                       self.effects)
+
+
+def outcome(named, tied, hidden) -> str:
+    """How the diagnosis did: "right" (the causes named are the hidden effects, no more and no fewer),
+    "undecided" (no wrong cause named, and every hidden effect not named is among the candidates that tie:
+    the data could not tell them apart, and it said so) or "wrong"."""
+    named, hidden = set(named), set(hidden)
+    if named == hidden:
+        return "right"
+    if named <= hidden and hidden - named <= set(tied):
+        return "undecided"
+    return "wrong"
 
 
 def shipped_rig_config() -> Path:
@@ -179,8 +197,7 @@ def _img(src: str, caption: str) -> str:
 
 
 def _page(truth, recordings, fit, report, clock, duration_s, speed, rounds) -> str:
-    named = [c["name"] for c in report["causes"]]
-    verdict_ok = sorted(named) == sorted(truth)
+    verdict = outcome([c["name"] for c in report["causes"]], report.get("ambiguous") or (), truth)
     par_rows = [(n, f"{v0:.4g}", f"{v:.4g}", f"{100 * se:.2g} %", "not determined" if n in fit.undetermined else "")
                 for n, v0, v, se in zip(fit.names, fit.initial, fit.values, fit.sensitivity.rse)]
     cand_rows = [(c["name"], f"{100 * c['signature_share']:.1f} %", f"{100 * (c['screen_gain'] or 0):.1f} %",
@@ -246,7 +263,7 @@ def _page(truth, recordings, fit, report, clock, duration_s, speed, rounds) -> s
             + "</ul>"] if report["notes"] else []),
         "<h2>4. What was hidden</h2>",
         f"<p>Hidden: <b>{html.escape(truth_text)}</b>.<br>Found: <b>{html.escape(found_text)}</b> "
-        f"<span class='{'ok' if verdict_ok else 'bad'}'>{'(right)' if verdict_ok else '(wrong)'}</span>.</p>",
+        f"<span class='{'bad' if verdict == 'wrong' else 'ok'}'>({verdict})</span>.</p>",
         _table([(k, f"{v:.0f} s") for k, v in clock.items()], ["step", "time"]),
         "</body></html>",
     ]

@@ -8,6 +8,20 @@ import pytest
 from typer.testing import CliRunner
 
 from rig.cli import app
+from rig.demo import outcome
+
+
+def test_a_tie_that_holds_the_hidden_effect_is_undecided_not_wrong():
+    # seen in a demo: crank-imbalance hidden, guide-tilt and crank-imbalance tied, no cause named
+    assert outcome([], ["guide-tilt", "crank-imbalance"], ["crank-imbalance"]) == "undecided"
+    assert outcome(["crank-imbalance"], [], ["crank-imbalance"]) == "right"
+    assert outcome(["guide-tilt"], [], ["crank-imbalance"]) == "wrong"              # a wrong cause named
+    assert outcome([], ["guide-tilt", "air-drag"], ["crank-imbalance"]) == "wrong"  # the tie misses it
+    assert outcome([], [], ["crank-imbalance"]) == "wrong"                          # nothing found
+    assert outcome([], [], []) == "right"                                           # nothing hidden, none named
+    # two hidden: one named, the other among the tie
+    assert outcome(["phi-offset"], ["guide-tilt", "crank-imbalance"], ["phi-offset", "guide-tilt"]) == "undecided"
+    assert outcome(["phi-offset", "air-drag"], ["guide-tilt"], ["phi-offset", "guide-tilt"]) == "wrong"
 
 
 def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
