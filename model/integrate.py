@@ -688,14 +688,18 @@ def map_threads(fn, items, workers: int | None = None) -> list:
         return [fn(item) for item in items]
     results = [None] * len(items)
     take = itertools.count()  # next() is atomic under the GIL: each item goes to one thread
+    failed = threading.Event()  # an error or Ctrl-C in one share: the others take no new item
 
     def share():
         _IN_MAP.active = True
         try:
             for i in iter(take.__next__, None):
-                if i >= len(items):
+                if i >= len(items) or failed.is_set():
                     return
                 results[i] = fn(items[i])
+        except BaseException:
+            failed.set()
+            raise
         finally:
             _IN_MAP.active = False
 

@@ -179,13 +179,19 @@ def test_map_threads_keeps_the_order_runs_nested_calls_and_passes_errors_on():
     assert map_threads(lambda k: sum(map_threads(slow_square, range(k), workers=2)), range(6), workers=2) == [
         sum(i * i for i in range(k)) for k in range(6)]
 
+    done = []
+
     def fails_on_7(i):
         if i == 7:
             raise ValueError("seven")
+        _time.sleep(0.01)
+        done.append(i)
         return i
 
     with pytest.raises(ValueError, match="seven"):
-        map_threads(fails_on_7, range(20), workers=2)
+        map_threads(fails_on_7, range(200), workers=2)
+    assert len(done) < 100  # after the error the other thread took no new item
+    done.clear()
     assert map_threads(fails_on_7, range(5), workers=2) == list(range(5))  # the pool still works
 
 
