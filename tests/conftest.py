@@ -164,3 +164,15 @@ def paper_recordings():
         return cache[key]
 
     return get
+
+
+@pytest.fixture(autouse=True)
+def _sigint_handler_restored():
+    """Each test leaves Ctrl-C's handler as it found it. `rig acquire` ignores SIGINT once its run is over
+    (the report must finish); called in-process through CliRunner it would leave this process ignoring it,
+    and every later subprocess inherits an ignored SIGINT (seen: `rig sim-device` and `rig replay` no longer
+    stopped on Ctrl-C in the tests that ran after it)."""
+    import signal
+    previous = signal.getsignal(signal.SIGINT)
+    yield
+    signal.signal(signal.SIGINT, previous)
