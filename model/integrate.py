@@ -693,10 +693,10 @@ def map_threads(fn, items, workers: int | None = None) -> list:
     def share():
         _IN_MAP.active = True
         try:
-            for i in iter(take.__next__, None):
-                if i >= len(items) or failed.is_set():
-                    return
+            i = next(take)
+            while i < len(items) and not failed.is_set():
                 results[i] = fn(items[i])
+                i = next(take)
         except BaseException:
             failed.set()
             raise

@@ -545,9 +545,7 @@ def test_rig_replay_serves_a_simulation_without_counts(tmp_path):
         end = sim_rec.time_s[-1] - BASE.acquisition.lead_in_s
         result = acquire(cfg, VoltageProfile.step(-9.0), end, tmp_path / "again.h5")
         proc.send_signal(signal.SIGINT)
-        # a guard against a hang, not a speed test: on a loaded machine the engine's stop (its join waits up to
-        # 5 s) and the exit took more than 10 s once, in a fresh-clone CI run beside the demo
-        assert proc.wait(timeout=60) == 0
+        assert proc.wait(timeout=10) == 0
     finally:
         if proc.poll() is None:
             proc.kill()

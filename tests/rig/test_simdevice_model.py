@@ -89,9 +89,7 @@ def test_rig_sim_device_command():
         with Supply(replace(cfg.supply, port=sup_line.split()[1])) as sup:
             assert sup.identity.startswith("PendulumRig,Supply-sim")
         proc.send_signal(signal.SIGINT)
-        # a guard against a hang, not a speed test: on a loaded machine the engine's stop (its join waits up to
-        # 5 s) and the exit took more than 10 s once, in a fresh-clone CI run beside the demo
-        assert proc.wait(timeout=60) == 0
+        assert proc.wait(timeout=10) == 0
     finally:
         if proc.poll() is None:
             proc.kill()
