@@ -102,10 +102,10 @@ def poincare_points(t_s, theta_rad, phi_rad, phi_dot_rad_s, theta_dot_rad_s=None
 
     m = np.floor(th / TWO_PI).astype(np.int64)
     dm = np.diff(m)
-    i = np.repeat(np.flatnonzero(dm), np.abs(dm[dm != 0]))      # interval of each crossing
-    # within one interval the r-th multiple crossed, counted from the start
-    first = np.concatenate(([0], np.cumsum(np.abs(dm[dm != 0]))[:-1]))
-    r = np.arange(i.size) - np.repeat(first, np.abs(dm[dm != 0]))
+    counts = np.abs(dm[dm != 0])                                  # multiples crossed in each interval
+    i = np.repeat(np.flatnonzero(dm), counts)                      # interval of each crossing
+    # within one interval the r-th multiple crossed, counted from the start (no crossing: all empty)
+    r = np.arange(i.size) - np.repeat(np.cumsum(counts) - counts, counts)
     up = dm[i] > 0
     k = np.where(up, m[i] + 1 + r, m[i] - r)
     target = TWO_PI * k

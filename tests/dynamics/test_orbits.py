@@ -88,6 +88,17 @@ def test_several_crossings_between_two_samples():
     np.testing.assert_allclose(sec.t, 2 * np.pi * k / 40.0, rtol=1e-12)
 
 
+def test_poincare_points_of_a_crank_that_crosses_no_multiple_are_empty():
+    # seen: `rig compare --transient 0.2` on a 1 s acquisition, the crank still inside its first turn
+    t = np.linspace(0.0, 1.0, 200)
+    theta = -np.pi / 2 - 3.0 * t   # from -pi/2 to -3.6 rad: no multiple of 2 pi crossed
+    sec = poincare_points(t, theta, np.zeros_like(t), np.zeros_like(t))
+    assert len(sec) == 0 and sec.theta.shape == (0,)
+    # one crossing still found beside it
+    sec = poincare_points(t, theta + 3.0, np.zeros_like(t), np.zeros_like(t))
+    assert len(sec) == 1 and sec.theta[0] == 0.0
+
+
 def test_poincare_points_name_the_bad_field():
     t = np.arange(10.0)
     with pytest.raises(RigError) as e:
