@@ -503,7 +503,9 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                                  fold_iterations=settings.fold_iterations, references=references,
                                  stage_s=settings.stage_s, stage_iterations=settings.stage_iterations,
                                  derivative_window_s=settings.derivative_window_s, decimate=settings.decimate,
-                                 workers=workers)
+                                 workers=workers, tie_z=settings.tie_z,
+                                 tied=[(c.effect, c.held_out) for c in rounds[-1].candidates
+                                       if c.effect in rounds[-1].ambiguous])
         if discovery.accepted:
             extended, model_loo = discovery.fit.params, discovery.loo
             ext_rm = tuple(remeasure(r, config, extended) for r in runs)
@@ -512,8 +514,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                          + f" (held-out gain {100 * discovery.gain:.1f} %, z = {discovery.z:.1f})")
         elif discovery.terms:
             notes.append("the residual suggests " + "; ".join(t.describe() for t in discovery.selection.terms)
-                         + f", but refitted through the model it gains nothing significant on held-out runs "
-                         f"(z = {discovery.z:.1f}, critical {discovery.z_critical:.1f})")
+                         + f", but refitted through the model they are refused: {discovery.verdict}")
         else:
             notes.append("no term of the library explains the residual left above the noise beyond what the "
                          "derivative filter leaves on the model's own motion")

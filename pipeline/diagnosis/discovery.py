@@ -42,7 +42,7 @@ from pipeline.data.runs import Run
 from pipeline.diagnosis.fits import Fit, fit_model
 from pipeline.diagnosis.motion import hf_weight, measured_motion
 from pipeline.diagnosis.noise import simulate_measured
-from pipeline.diagnosis.validation import LeaveOneOut, leave_one_out, paired_z, run_gains
+from pipeline.diagnosis.validation import HeldOut, LeaveOneOut, leave_one_out, paired_z, run_gains
 from pipeline.fit.config import FitConfig
 from pipeline.fit.space import EFFECT_PREFIX
 
@@ -100,7 +100,8 @@ class Discovery:
     verdict: str = ""               # why they were refused (empty when accepted or nothing was found)
 
 
-def judge(z: float, fit_z: float, gain: float, gains, z_crit: float) -> tuple[bool, str]:
+def judge(z: float, fit_z: float, gain: float, gains, z_crit: float, rivals: Sequence[tuple[str, float]] = (),
+          tie_z: float = 2.0) -> tuple[bool, str]:
     """Whether found terms join the model, and if not, why.
 
     As for a catalogue candidate: the fit gains more than z_crit noise standard
@@ -110,6 +111,13 @@ def judge(z: float, fit_z: float, gain: float, gains, z_crit: float) -> tuple[bo
     better and the total worse is a law that fits some operating points and
     fails at another (seen: a saturating motor taken for 1 and u^3, total
     held-out F_O 300 times the model's).
+
+    ``rivals``: (name, z of the terms' held-out improvement over it) for each
+    catalogue candidate of a tie the search ended on. Terms no better than one
+    of them by ``tie_z`` are the same tie in another form (seen: a crank
+    imbalance tied with a tilted guide, and u cos(theta) found, which on step
+    runs is a cos(theta) torque per run), so they are refused too: accepting
+    them would name, as terms, what the data cannot tell apart.
     """
     if not fit_z > z_crit:
         return False, f"the refit gains only {fit_z:.1f} noise standard deviations (needs > {z_crit:.2f})"
@@ -120,6 +128,11 @@ def judge(z: float, fit_z: float, gain: float, gains, z_crit: float) -> tuple[bo
     if not gain > 0:
         return False, (f"the held-out F_O over all runs is {1 - gain:.3g} times the model's: the terms fit some "
                        "runs and fail on another")
+    level = [(name, zr) for name, zr in rivals if not zr >= tie_z]
+    if level:
+        return False, ("they predict the held-out runs no better than " + " or ".join(
+            f"{name} (z = {zr:.1f} over it, a tie below {tie_z:g})" for name, zr in level)
+            + ": the same tie in another form")
     return True, ""
 
 
@@ -255,7 +268,9 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
     one of the chosen start. noise_sd: standard deviation of the noise's F_O
     (the fit's gain is judged against it); alpha: the family-wise level of
     the selection and of the held-out test; fold_iterations: of each
-    leave-one-out fit.
+    leave-one-out fit. tied: (name, held-out predictions) of the catalogue
+    candidates of a tie the search ended on; the terms must beat each by
+    ``tie_z`` (:func:`judge`).
     """
     t0 = time.perf_counter()
     motions, twins = [], []
@@ -295,7 +310,8 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
     z, gain = paired_z(model_loo.held_out, loo.held_out)
     gains = run_gains(model_loo.held_out, loo.held_out)
     fit_z = (model.f - full.f) / noise_sd if noise_sd > 0 else math.inf
-    accepted, verdict = judge(z, fit_z, gain, gains, z_crit)
+    rivals = [(name, paired_z(held, loo.held_out)[0]) for name, held in tied]
+    accepted, verdict = judge(z, fit_z, gain, gains, z_crit, rivals, tie_z)
     refit = tuple(FoundTerm(next(t for t in TERMS if t.key == k), _coef(full, k), _se(full, k)) for k in keys)
     return Discovery(sel, full, loo, refit, gain, z, gains, fit_z, z_crit, accepted, time.perf_counter() - t0,
                      verdict)

@@ -111,6 +111,18 @@ def test_found_terms_that_fail_on_one_run_in_total_are_refused():
         assert not ok and words in why
 
 
+def test_found_terms_that_only_match_a_tied_candidate_are_refused():
+    # the README demo's case: crank-imbalance and guide-tilt tied, then u cos(theta) found, with a 99.9 % held-out
+    # gain over the model but, on step runs, the same cos(theta) torque per run as the tied imbalance
+    good = dict(z=20.0, fit_z=400.0, gain=0.999, gains=(0.99, 0.99, 0.99), z_crit=3.09)
+    ok, why = judge(**good, rivals=(("crank-imbalance", -0.4), ("guide-tilt", 5.0)), tie_z=2.0)
+    assert not ok and "crank-imbalance" in why and "guide-tilt" not in why and "same tie" in why
+    ok, why = judge(**good, rivals=(("crank-imbalance", float("nan")),), tie_z=2.0)
+    assert not ok, "a comparison that cannot be made is no proof the terms are better"
+    assert judge(**good, rivals=(("crank-imbalance", 2.5), ("guide-tilt", 5.0)), tie_z=2.0) == (True, "")
+    assert judge(**good) == (True, ""), "without a tie, the terms are judged against the model alone"
+
+
 def test_the_found_terms_force_is_its_columns():
     rng = np.random.default_rng(3)
     coef = {t.key: float(rng.uniform(-1, 1) * t.size) for t in TERMS}
