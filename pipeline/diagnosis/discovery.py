@@ -254,7 +254,8 @@ def _se(fit: Fit, key: str) -> float:
 def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: LeaveOneOut, noise_sd: float, *,
              alpha: float, iterations: int, fold_iterations: int, references: Sequence[Params] = (),
              stage_s: float = 5.0, stage_iterations: int = 50, derivative_window_s: float = 0.04,
-             decimate: int = 4, workers: int | None = None) -> Discovery:
+             decimate: int = 4, workers: int | None = None, tied: Sequence[tuple[str, Sequence[HeldOut]]] = (),
+             tie_z: float = 2.0) -> Discovery:
     """Select terms on the residual of ``model`` (fitted to ``runs`` with ``config``), refit them through the ODE
     and validate them on held-out runs against ``model_loo`` (the model's own leave-one-out).
 
