@@ -16,6 +16,7 @@ _WHERE = {
     "fits": ("Fit", "fit_model"),
     "noise": ("Remeasured", "remeasure", "noise_objective", "Leftover", "leftover"),
     "screen": ("Screen",),
+    "coverage": ("coverage_notes", "voltage_span_V"),
     "validation": ("HeldOut", "predict", "paired_z", "run_gains", "held_out_objective", "LeaveOneOut",
                    "leave_one_out"),
     "residuals": ("RunResiduals", "NoiseLevel", "run_residuals", "noise_level"),

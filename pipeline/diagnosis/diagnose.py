@@ -54,6 +54,7 @@ from model.errors import RigError
 from model.params import Params, paper_params
 from pipeline.data.runs import Run
 from pipeline.data.signals import AngleSeries
+from pipeline.diagnosis.coverage import coverage_notes
 from pipeline.diagnosis.discovery import Discovery, discover
 from pipeline.diagnosis.fits import Fit, clip_values, fit_model
 from pipeline.diagnosis.motion import SignatureScore, measured_motion, signature_scores
@@ -466,7 +467,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     with _timed(clock, "baseline folds"):
         base_loo = leave_one_out(runs, config, base.fit.params, settings.fold_iterations, workers=workers)
 
-    rounds, causes, notes, first = [], [], [], None
+    rounds, causes, notes, first = [], [], list(coverage_notes(runs)), None
     model, model_loo, model_config, found = base.fit, base_loo, config, ()
     remaining = list(candidates)
     while remaining and len(causes) < max(1, settings.max_causes):

@@ -1,0 +1,36 @@
+"""What runs cannot tell apart, from their number and voltages (pipeline.diagnosis.coverage)."""
+from __future__ import annotations
+
+from model.params import paper_params
+from model.voltage import VoltageProfile
+from pipeline.data.runs import prepare_run
+from pipeline.data.simulation import simulate_recording
+from pipeline.diagnosis.coverage import coverage_notes, voltage_span_V
+from pipeline.fit.config import paper_fit_config
+
+P = paper_params()
+CFG = paper_fit_config()
+
+
+def run(u, duration_s=3.0, source=""):
+    return prepare_run(simulate_recording(P, u, duration_s), CFG, source=source or f"{u}")
+
+
+def test_runs_at_different_voltages_get_no_note():
+    assert coverage_notes([run(-10.8), run(-8.0), run(-6.5)]) == ()
+
+
+def test_two_runs_are_noted_and_three_at_one_voltage_are_noted():
+    two = coverage_notes([run(-10.8), run(-6.5)])
+    assert len(two) == 1 and "only 2 runs" in two[0]
+    same = coverage_notes([run(-9.0), run(-9.2), run(-9.4)])
+    assert len(same) == 1 and "between 9.00 and 9.40 V" in same[0] and "u sin(theta)" in same[0]
+    both = coverage_notes([run(-9.0), run(-9.1)])
+    assert len(both) == 2
+
+
+def test_a_ramp_spans_its_voltages_and_counts_as_another_voltage():
+    ramp = run(VoltageProfile.ramp(-6.0, -11.0, 0.0, 3.0), source="ramp")
+    lo, hi = voltage_span_V(ramp)
+    assert 6.0 < lo < 8.0 and 10.5 < hi <= 11.0   # the first second is the settling, left out
+    assert coverage_notes([run(-10.8), run(-10.7), ramp]) == ()
