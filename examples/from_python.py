@@ -20,7 +20,6 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
 from model import CATALOGUE, RigError, effect_by_name, paper_params, save_params, simulate
 from pipeline.data import (EncoderResolution, prepare_run, read_recording, save_figure, simulate_recording,

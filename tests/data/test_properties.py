@@ -13,7 +13,6 @@ from __future__ import annotations
 import faulthandler
 import math
 from contextlib import contextmanager
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from model.errors import RigError
 from model.integrate import simulate
 from model.params import paper_params
-from pipeline.data.recording import EncoderResolution, read_recording, write_recording
+from pipeline.data.recording import EncoderResolution, write_recording
 from pipeline.data.simulation import simulate_recording
 from pipeline.dynamics.steady import mean_crank_speed, recording_orbit, settle, steady_orbit
 from rig.cli import app

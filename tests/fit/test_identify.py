@@ -25,7 +25,7 @@ from pipeline.fit.objective import Objective
 from pipeline.fit.space import with_values
 from pipeline.data.recording import export_csv, import_csv
 from pipeline.data.signals import angle_series
-from tests.identify_helpers import PAPER_U0_V, off_by
+from tests.identify_helpers import PAPER_U0_V
 
 CFG = paper_fit_config()
 

@@ -6,7 +6,6 @@ times, and the faults the simulator injected against what the parser counted.
 """
 from __future__ import annotations
 
-import math
 import os
 import threading
 import time
