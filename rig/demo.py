@@ -140,6 +140,10 @@ def run_demo(out, *, effect: str | None = None, seed: int | None = None, duratio
     # would then differ from the applied one, while the latency of a single step is a pure delay,
     # which the angle domain does not see (docs/effects.md).
     cfg = replace(cfg, supply=replace(cfg.supply, slew_V_per_s=1e4))
+    # The simulated devices are processes on this machine: on a busy one (seen: the test suite beside the demo
+    # on two cores) the encoder can be starved of CPU for over the rig's 1 s, and the run ended "disconnected"
+    # after minutes of demo. Their frames carry device ticks, so a late frame loses nothing: allow 10 s.
+    cfg = replace(cfg, acquisition=replace(cfg.acquisition, stall_timeout_s=max(10.0, cfg.acquisition.stall_timeout_s)))
     recordings = []
     for u0 in U0_V:
         path = out / f"run{u0:+.1f}V.h5"
