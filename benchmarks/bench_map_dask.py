@@ -8,8 +8,8 @@ so that it takes minutes here (the defaults: 40 voltages x 4 values of r, a
 - a local Dask cluster of 2 workers (two processes, one thread each);
 - the local cores (threads), the default of `rig map`, for comparison.
 
-Each cluster is warmed up first (a two-point map: each worker process loads the
-compiled simulator from the numba cache once), so the times are of the map
+Each cluster is warmed up first (every worker process loads the compiled
+simulator from the numba cache, then a two-point map), so the times are of the map
 alone. Prints the wall time, the efficiency of 2 workers (T1 / (2 T2)), the
 cost per task (a segment of voltages) and per point, that the three maps agree
 bit for bit (the plan never depends on the executor), and what a cluster of
@@ -58,6 +58,11 @@ def timed_map(label, params, values, s, executor=None, workers=None):
     return m, wall
 
 
+def _load_simulator():
+    """Load the compiled simulator from the numba cache in this (worker) process."""
+    simulate(paper_params(), -9.0, t_span=(0.0, 1.0), rate_hz=0)
+
+
 def same(a, b) -> bool:
     return all(np.array_equal(x.K, y.K, equal_nan=True) and x.kinds == y.kinds and x.periods == y.periods
                for x, y in zip(a.sweeps, b.sweeps))
@@ -77,7 +82,7 @@ def main():
     simulate(p, -9.0, t_span=(0.0, 1.0), rate_hz=0)        # compile / load the cache in this process
     r_values = p.r * np.linspace(0.95, 1.05, args.values)
     s = settings(args.voltages, args.segment, args.transient, args.revolutions)
-    warm = settings(2, 1, 1.0, 8)
+    warm = settings(2, 1, 1.0, 30)
     print(f"map: {args.voltages} voltages x {args.values} values of r, segments of {args.segment} "
           f"voltages, {args.transient:g} s transient and {args.revolutions} revolutions a point")
     walls, maps = {}, {}
@@ -86,7 +91,8 @@ def main():
                                       processes=True) as cluster, distributed.Client(cluster) as client:
             ex = client.get_executor()
             t0 = time.perf_counter()
-            parameter_map(p, "r", r_values[:n], warm, executor=ex)        # each worker loads the simulator
+            client.run(_load_simulator)                                 # on every worker, not just the first free
+            parameter_map(p, "r", r_values[:n], warm, executor=ex)
             print(f"{'':>18}({n} worker{'s' * (n > 1)}: warm-up {time.perf_counter() - t0:.1f} s)")
             maps[n], walls[n] = timed_map(f"dask, {n} worker{'s' * (n > 1)}", p, r_values, s, executor=ex)
     maps["threads"], walls["threads"] = timed_map("local threads", p, r_values, s)

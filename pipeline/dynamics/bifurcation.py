@@ -41,7 +41,8 @@ import numpy as np
 from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, Sections, default_workers
 from model.params import NAMES, SYMBOLS, Params, params_from_mapping
-from pipeline.dynamics.orbits import SteadyState, classify_steady_state, require_seconds, same_attractor
+from pipeline.dynamics.orbits import (MIN_SECTIONS, SteadyState, classify_steady_state, require_seconds,
+                                      same_attractor)
 from pipeline.dynamics.steady import REVOLUTIONS, SWEEP_TRANSIENT_S, mean_crank_speed, settle
 
 # From the paper's state at rest, -9.5 V needs ~1000 s to come within 1e-6 rad
@@ -100,8 +101,9 @@ class SweepSettings:
                            f"{self.step_V!r} V", field="step_V")
         for name in ("transient_s", "start_transient_s", "confirm_s"):
             require_seconds(getattr(self, name), name)
-        if int(self.revolutions) < 8:
-            raise RigError(f"must be at least 8, got {self.revolutions!r}", field="revolutions")
+        if int(self.revolutions) < MIN_SECTIONS:
+            raise RigError(f"must be at least {MIN_SECTIONS} (each voltage is classified from its section "
+                           f"points), got {self.revolutions!r}", field="revolutions")
         if self.segment_points is not None and int(self.segment_points) < 1:
             raise RigError(f"must be at least 1 (or None: one segment), got "
                            f"{self.segment_points!r}", field="segment_points")

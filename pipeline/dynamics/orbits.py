@@ -23,7 +23,10 @@ from scipy import signal, stats
 from scipy.spatial import cKDTree
 
 from model.errors import RigError
-from pipeline.dynamics.chaos import phi_on_circle, wrap_angle, zero_one_test
+from pipeline.dynamics.chaos import MIN_SAMPLES, phi_on_circle, wrap_angle, zero_one_test
+
+# Section points a classification needs when it computes K from them: the 0-1 test's own minimum
+MIN_SECTIONS = MIN_SAMPLES
 
 
 def require_seconds(value: float, field: str) -> None:
@@ -398,8 +401,9 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     phi_dot = np.asarray(sections.phi_dot, dtype=float)
     theta_dot = np.asarray(sections.theta_dot, dtype=float)
     N = phi.size
-    if N < 8:
-        raise RigError(f"{N} section points; classifying a steady state needs at least 8 "
+    need = 8 if K is not None else MIN_SECTIONS     # K computed here is the 0-1 test's, on these points
+    if N < need:
+        raise RigError(f"{N} section points; classifying a steady state needs at least {need} "
                        "(and a few hundred for confidence)", field="sections")
     for name, a in (("phi", phi), ("phi_dot", phi_dot), ("theta_dot", theta_dot)):
         if a.shape != (N,) or not np.all(np.isfinite(a)):

@@ -21,7 +21,7 @@ from model.errors import RigError
 from model.integrate import DEFAULT_ATOL, DEFAULT_RTOL, PAPER_RATE_HZ, Sections, simulate
 from model.params import Params
 from pipeline.dynamics.chaos import phi_on_circle
-from pipeline.dynamics.orbits import (SteadyState, Spectrum, classify_steady_state, poincare_points,
+from pipeline.dynamics.orbits import (MIN_SECTIONS, SteadyState, Spectrum, classify_steady_state, poincare_points,
                              power_spectrum, require_seconds)
 from pipeline.data.signals import uniform_grid
 from pipeline.data.reports import write_json
@@ -91,8 +91,8 @@ def settle(params: Params, u0_V: float, y0=None, *, transient_s: float = SWEEP_T
     origin is the voltage step, t = 0. Raises RigError if the crank does not turn.
     """
     require_seconds(transient_s, "transient_s")
-    if int(revolutions) < 8:
-        raise RigError(f"must be at least 8 (classifying needs points), got {revolutions!r}",
+    if int(revolutions) < MIN_SECTIONS:
+        raise RigError(f"must be at least {MIN_SECTIONS} (classifying needs points), got {revolutions!r}",
                        field="revolutions")
     revolutions = int(revolutions)
     t, y, nsteps, t_rev = 0.0, y0, 0, None
@@ -226,15 +226,15 @@ def recording_orbit(rec, *, transient_s: float = 0.0, seed: int = 0, n_max: int 
     if turns < 1:
         # fewer than one crossing of theta = 2 pi k: no section point to classify
         raise RigError(f"the crank turns {turns:.2g} times in the {t[-1] - t[0]:.3g} s after the {transient_s:g} s "
-                       "transient; classifying needs at least 8 turns (and a few hundred for confidence)",
+                       f"transient; classifying needs at least {MIN_SECTIONS} turns (and a few hundred for confidence)",
                        path=source or None, field="theta_rad")
     window = max(5, int(round(DERIVATIVE_WINDOW_S / dt)) | 1)
     phid = savgol_filter(phi, window, 3, deriv=1, delta=dt)
     thd = savgol_filter(theta, window, 3, deriv=1, delta=dt)
     sec = poincare_points(t, theta, phi, phid, thd)
-    if len(sec) < 8:
+    if len(sec) < MIN_SECTIONS:
         raise RigError(f"the crank crosses theta = 2 pi k only {len(sec)} times after the "
-                       f"transient; classifying needs at least 8 (and a few hundred for "
+                       f"transient; classifying needs at least {MIN_SECTIONS} (and a few hundred for "
                        "confidence)", path=source or None, field="theta_rad")
     enc = rec.meta.encoder
     resolution = TWO_PI / enc.phi_counts_per_rev if enc is not None else 0.0

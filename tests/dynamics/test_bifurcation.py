@@ -68,7 +68,7 @@ def test_grid_runs_from_start_to_stop_in_either_direction():
 
 @pytest.mark.parametrize("kw, field", [
     (dict(step_V=0.0), "step_V"), (dict(step_V=-0.1), "step_V"), (dict(transient_s=-1.0), "transient_s"),
-    (dict(revolutions=3), "revolutions"), (dict(segment_points=0), "segment_points"),
+    (dict(revolutions=3), "revolutions"), (dict(revolutions=29), "revolutions"), (dict(segment_points=0), "segment_points"),
     (dict(overlap_points=0), "overlap_points"), (dict(start_V=float("nan")), "start_V"),
     (dict(confirm_s=-5.0), "confirm_s")])
 def test_bad_settings_name_the_field(kw, field):

@@ -160,6 +160,18 @@ def period_n_sections(n, N=1000, noise_rad=ENCODER_STEP, seed=0, near_top=False)
     return SimpleNamespace(phi=phi, phi_dot=omega * v, theta_dot=-omega * np.ones(N))
 
 
+def test_too_few_sections_for_the_0_1_test_are_a_clear_error_unless_K_is_given():
+    # 8 to 29 points passed the old minimum of 8, then the 0-1 test inside refused them with a message about
+    # "x" (seen: a sweep with --revolutions 10 stopped after its first segment)
+    few = period_n_sections(1, N=20, seed=0)
+    with pytest.raises(RigError, match="20 section points.*at least 30") as e:
+        classify_steady_state(few)
+    assert e.value.field == "sections"
+    assert classify_steady_state(few, K=0.0).kind == "periodic"    # K from elsewhere: 8 points are enough
+    with pytest.raises(RigError, match="at least 8"):
+        classify_steady_state(period_n_sections(1, N=7, seed=0), K=0.0)
+
+
 @pytest.mark.parametrize("n", range(1, 17))
 def test_period_n_is_found_through_encoder_noise(n):
     for seed in range(3):

@@ -31,12 +31,12 @@ def test_settle_keeps_exactly_the_revolutions_asked_for_after_the_transient():
     ref = simulate(P, -10.5, y0=ref.y_final, t_span=(50.0, s.t_final_s), rate_hz=0).sections
     assert np.allclose(ref.phi[:40], s.sections.phi, atol=1e-7)
     # without a transient the first revolutions are kept
-    assert len(settle(P, -10.5, None, transient_s=0.0, revolutions=12).sections) == 12
+    assert len(settle(P, -10.5, None, transient_s=0.0, revolutions=32).sections) == 32
 
 
 def test_a_crank_that_does_not_turn_is_a_clear_error():
     with pytest.raises(RigError, match="does not turn"):
-        settle(P, -0.5, None, transient_s=20.0, revolutions=10)
+        settle(P, -0.5, None, transient_s=20.0, revolutions=40)
     with pytest.raises(RigError) as e:
         settle(P, -9.0, None, transient_s=10.0, revolutions=2)
     assert e.value.field == "revolutions"
