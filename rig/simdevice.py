@@ -552,10 +552,11 @@ class SimRig:
             elif time.monotonic() - empty_since >= self.DRAINED_S:
                 break
             time.sleep(0.002)
+        # counted before the hangup: the host can see the port go and look at the counts before the next line
+        self.stats.disconnected = True
         for fd in (self._enc_m, self._enc_s):
             os.close(fd)
         self._enc_m = self._enc_s = None
-        self.stats.disconnected = True
 
 
 def sim_rig_from_files(params_path=None, config_path=None, *, speed: float = 1.0, faults: Faults = Faults()) -> SimRig:
