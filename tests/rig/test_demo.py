@@ -28,7 +28,9 @@ def test_rig_demo_finds_a_hidden_phi_offset_and_writes_its_page(tmp_path):
     out = tmp_path / "demo"
     # one cause at most: the search for a second is the subject of tests/diagnosis (two hidden effects);
     # two candidates, the hidden one and the one that shifts phi as well (the whole catalogue: the slow test)
-    args = ["demo", "--effect", "phi-offset", "--duration", "6", "--rounds", "1", "--speed", "20", "--max-causes", "1",
+    # 10x, not 20x: at 20x this machine's host lags the simulated encoder by seconds of device time, so the step
+    # came 3 s into a 6 s run and the -6.5 V run's crank had barely moved in its first 5 s (a CI failure)
+    args = ["demo", "--effect", "phi-offset", "--duration", "6", "--rounds", "1", "--speed", "10", "--max-causes", "1",
             "--candidates", "guide-tilt,phi-offset", "--out", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
