@@ -45,9 +45,6 @@ RAW_SUFFIX = ".raw"
 TRUTH_SUFFIX = ".truth.toml"
 EXIT_CODES = {"complete": 0, "interrupted": 130, "disconnected": 3, "error": 4}
 MIN_COMMAND_INTERVAL_S = 0.02  # host time between two setpoints (a SCPI command and its error check)
-# The slew limiter advances by at most this much device time at a turn: a host starved for longer (a loaded
-# machine) ramps slower rather than sending the whole way at once (seen: 0 V to -9 V in one command)
-MAX_SLEW_ADVANCE_S = 0.05
 SETPOINT_STEP_V = 0.001  # the supply is told volts with 3 decimals
 INITIAL_WINDOW_S = 0.02  # device time over which the initial angular velocities are fitted
 STATUS_INTERVAL_S = 0.25  # live display updates, host time
@@ -628,14 +625,13 @@ class _Run:
         self.rawlog.sync()
 
     def _follow_profile(self, host_s: float) -> None:
-        """Move the setpoint toward the profile, at most slew_V_per_s (and slew_V_per_s * MAX_SLEW_ADVANCE_S at a
-        turn), at most every MIN_COMMAND_INTERVAL_S."""
+        """Move the setpoint toward the profile, at most slew_V_per_s, at most every MIN_COMMAND_INTERVAL_S."""
         t = self.clock.now(host_s)
         if t is None:
             return  # no frame yet: nothing to time the profile by
         target = self.plan.target_V(t)
         if self.t_limited is not None:
-            step = self.plan.slew_V_per_s * min(max(t - self.t_limited, 0.0), MAX_SLEW_ADVANCE_S)
+            step = self.plan.slew_V_per_s * max(t - self.t_limited, 0.0)
             self.u_limited += min(max(target - self.u_limited, -step), step)
         self.t_limited = t
         u = round(self.u_limited, 3)

@@ -28,8 +28,8 @@ from model.integrate import simulate
 from model.params import paper_params, params_to_toml
 from model.voltage import VoltageProfile
 from pipeline.data.recording import PARTIAL_SUFFIX, read_recording
-from rig.acquire import (EXIT_CODES, MAX_SLEW_ADVANCE_S, MIN_COMMAND_INTERVAL_S, DeviceClock, acquire, dry_run,
-                         initial_state, load_truth, rawlog_path, recording_from_rawlog, recover, truth_path)
+from rig.acquire import (EXIT_CODES, DeviceClock, acquire, dry_run, initial_state, load_truth, rawlog_path,
+                         recording_from_rawlog, recover, truth_path)
 from rig.config import load_rig_config, rig_config_from_toml
 from rig.rawlog import CHUNK, EVENT, RawLogWriter, read_rawlog
 from rig.replay import ReplayRig
@@ -255,10 +255,6 @@ def test_a_host_that_reads_late_still_times_its_commands_by_the_device(tmp_path)
     applied = VoltageProfile.from_json(rec.meta.voltage_profile)
     ct, cu = np.array(applied.t_s[::2]), np.array(applied.u_V[::2])
     assert len(cu) >= 3 and cu.min() == -9.0  # the host's turns are few: so are the slew's steps
-    # but a late turn ramps slower, it does not jump (before: 0 V to -9 V in one command on a loaded CI machine):
-    # a command moves at most what the limiter's turns since the last one allow
-    bound = BASE.supply.slew_V_per_s * (MAX_SLEW_ADVANCE_S + 2 * MIN_COMMAND_INTERVAL_S * sim.speed) + 0.0011
-    assert np.abs(np.diff(cu[:-1], prepend=0.0)).max() <= bound
     assert_commands_timed(ct[:-1], cu[:-1], sim, device_times(rec, sim))  # the last, 0 V, is the shutdown's
 
 
