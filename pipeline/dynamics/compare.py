@@ -39,8 +39,8 @@ from pipeline.data.reports import write_json
 from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries, angle_series, uniform_grid
 from pipeline.dynamics.chaos import subsample, wrap_angle, zero_one_test
-from pipeline.dynamics.orbits import (MIN_SECTIONS, Sections, SteadyState, classify_steady_state, poincare_points,
-                                      power_spectrum, require_seconds)
+from pipeline.dynamics.orbits import (Sections, SteadyState, classify_steady_state, poincare_points, power_spectrum,
+                                      require_seconds, sections_needed)
 from pipeline.fit.objective import run_integral  # F_O of Eq. 8
 
 if TYPE_CHECKING:
@@ -177,7 +177,7 @@ def _side(t_s, theta, phi, run: Run, config: FitConfig, exp_series: AngleSeries 
     else:
         K, warn = math.nan, (f"too short for the 0-1 test: fewer than 30 samples {k_step_s:.3g} s apart",)
     steady = None
-    if len(sections) >= (8 if np.isfinite(K) else MIN_SECTIONS):   # without K the classifier computes it
+    if len(sections) >= sections_needed(np.isfinite(K)):
         steady = classify_steady_state(sections, K=K if np.isfinite(K) else None,
                                        resolution_rad=resolution_rad, seed=seed)
     return Side(t_s=t, theta_rad=theta_u, phi_rad=phi_u, phi_dot_rad_s=phi_dot, series=series, sections=sections,

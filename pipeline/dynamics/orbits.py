@@ -29,6 +29,11 @@ from pipeline.dynamics.chaos import MIN_SAMPLES, phi_on_circle, wrap_angle, zero
 MIN_SECTIONS = MIN_SAMPLES
 
 
+def sections_needed(k_given: bool) -> int:
+    """Section points classify_steady_state needs: 8 with a K from elsewhere, MIN_SECTIONS when it computes K."""
+    return 8 if k_given else MIN_SECTIONS
+
+
 def require_seconds(value: float, field: str) -> None:
     """RigError unless ``value`` is a finite time of at least 0 s (a transient, a confirmation time)."""
     if not (value >= 0 and math.isfinite(value)):
@@ -401,7 +406,7 @@ def classify_steady_state(sections, *, K: float | None = None, spectrum: Spectru
     phi_dot = np.asarray(sections.phi_dot, dtype=float)
     theta_dot = np.asarray(sections.theta_dot, dtype=float)
     N = phi.size
-    need = 8 if K is not None else MIN_SECTIONS     # K computed here is the 0-1 test's, on these points
+    need = sections_needed(K is not None)
     if N < need:
         raise RigError(f"{N} section points; classifying a steady state needs at least {need} "
                        "(and a few hundred for confidence)", field="sections")
