@@ -630,11 +630,12 @@ class _Run:
         if t is None:
             return  # no frame yet: nothing to time the profile by
         target = self.plan.target_V(t)
-        if self.t_limited is not None:
+        if self.t_limited is not None:  # the slew line, in device time
             step = self.plan.slew_V_per_s * max(t - self.t_limited, 0.0)
             self.u_limited += min(max(target - self.u_limited, -step), step)
         self.t_limited = t
-        u = round(self.u_limited, 3)
+        # and no command further from the last than a short stretch of that line (a late turn)
+        u = round(self.cfg.supply.slew_toward(self.u_sent, self.u_limited, t - self.t_command), 3)
         if abs(u - self.u_sent) >= SETPOINT_STEP_V / 2 and host_s - self.host_command >= MIN_COMMAND_INTERVAL_S:
             self._log_command(t, u)
             self.supply.set_voltage(u)

@@ -19,6 +19,8 @@ from model.files import FINITE, NON_NEGATIVE, POSITIVE, Table, parse_toml, read_
 from rig.protocol import link_budget_hz
 
 POLARITIES = ("bipolar", "positive", "negative")
+# The longest stretch of the slew one setpoint may cover (s): at 20 V/s a step of at most 1 V.
+MAX_SLEW_STEP_S = 0.05
 NON_EMPTY = (lambda v: v.strip() != "", "must not be empty")
 
 
@@ -113,6 +115,16 @@ class SupplyConfig:
     def address(self) -> str:
         """Where the supply is: the VISA address or the serial port (for messages)."""
         return self.visa_address if self.visa_address is not None else self.port
+
+    def slew_toward(self, u_from_V: float, u_to_V: float, dt_s: float) -> float:
+        """The next setpoint (V) from ``u_from_V`` toward ``u_to_V`` after ``dt_s`` (s) at the slew rate.
+
+        One step covers at most MAX_SLEW_STEP_S of the slew, however long ``dt_s``: a
+        host that was held up (a loaded machine) then ramps on at the slew rate
+        instead of sending the whole change in one command.
+        """
+        step = self.slew_V_per_s * min(max(dt_s, 0.0), MAX_SLEW_STEP_S)
+        return u_from_V + min(max(u_to_V - u_from_V, -step), step)
 
     def setpoint_V(self, u_V: float) -> float:
         """The supply setpoint (V) that gives motor voltage ``u_V``; RigError if not allowed."""

@@ -573,17 +573,19 @@ class Supply:
     def ramp_to(self, u_V: float, *, dt_s: float = 0.02, clock=time.monotonic, sleep=time.sleep) -> None:
         """Move the motor voltage to ``u_V`` (V) at no more than the configured slew (V/s).
 
-        Sends a setpoint every ``dt_s`` (or as fast as the link allows), each one
-        following the slew line from the start; all are checked against the limits
-        before the first is sent.
+        Sends a setpoint every ``dt_s`` (or as fast as the link allows), each one a
+        step of the slew since the last (SupplyConfig.slew_toward: a late one is not
+        a jump); the end and the start are checked against the limits before the
+        first is sent.
         """
         self.cfg.setpoint_V(u_V)
         start = self.voltage_V() if self.u_V is None else self.u_V
         self.cfg.setpoint_V(start)
-        t0 = clock()
+        u, t_last = start, clock()
         while True:
-            step = self.cfg.slew_V_per_s * (clock() - t0)
-            u = u_V if abs(u_V - start) <= step else start + step * (1 if u_V > start else -1)
+            t = clock()
+            u = self.cfg.slew_toward(u, u_V, t - t_last)
+            t_last = t
             self.set_voltage(u)
             if u == u_V:
                 return

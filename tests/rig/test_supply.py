@@ -96,6 +96,19 @@ def test_ramp_follows_the_slew_limit():
         peer.check()
 
 
+def test_a_late_ramp_ramps_on_instead_of_jumping():
+    # 20 V/s, and a host held up for 1 s before each setpoint: steps of at most 20 V/s * 0.05 s.
+    script = [IDN, ("VOLT?", "0.000")]
+    for v in ("0.000", "-1.000", "-2.000", "-3.000"):
+        script += [(f"VOLT {v}", None), NO_ERROR]
+    clock = [0.0]
+    with ScriptedPeer(script) as peer:
+        with Supply(_cfg(peer.path, slew=20.0)) as sup:
+            sup.ramp_to(-3.0, clock=lambda: clock[0], sleep=lambda dt: clock.__setitem__(0, clock[0] + 1.0))
+            assert sup.u_V == -3.0
+        peer.check()
+
+
 def test_safe_off_goes_through_and_reports_the_errors():
     script = [IDN, ("VOLT 0.000", None), ("OUTP OFF", None), ("SYST:ERR?", '301,"Output protection tripped"'), NO_ERROR]
     with ScriptedPeer(script) as peer:
