@@ -36,7 +36,7 @@ from model.voltage import VoltageProfile
 from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
                                 RecordingMeta, RecordingWriter, RunNotes, library_versions, software_version, utc_now,
                                 write_recording)
-from rig.config import EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
+from rig.config import MAX_SLEW_STEP_S, EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
 from rig.devices import DeviceError, Disconnected, EncoderDevice, EncoderInfo, Supply
 from rig.protocol import Counts, FrameParser, Frames
 from rig.rawlog import CHUNK, EVENT, RawLogWriter, read_rawlog
@@ -48,6 +48,17 @@ MIN_COMMAND_INTERVAL_S = 0.02  # host time between two setpoints (a SCPI command
 SETPOINT_STEP_V = 0.001  # the supply is told volts with 3 decimals
 INITIAL_WINDOW_S = 0.02  # device time over which the initial angular velocities are fitted
 STATUS_INTERVAL_S = 0.25  # live display updates, host time
+
+
+def longest_slew_step_s(clock_ratio: float) -> float:
+    """The most device time (s) of the slew one setpoint may cover, for a device at ``clock_ratio``.
+
+    MAX_SLEW_STEP_S on hardware; a simulated rig faster than real time takes a
+    setpoint at most every MIN_COMMAND_INTERVAL_S of host time, ``clock_ratio``
+    times that of its own, so a step may cover two such intervals and the slew
+    keeps its rate.
+    """
+    return max(MAX_SLEW_STEP_S, 2.0 * MIN_COMMAND_INTERVAL_S * clock_ratio)
 RAWLOG_FORMAT = "pendulum-rig raw log"
 
 
@@ -635,7 +646,8 @@ class _Run:
             self.u_limited += min(max(target - self.u_limited, -step), step)
         self.t_limited = t
         # and no command further from the last than a short stretch of that line (a late turn)
-        u = round(self.cfg.supply.slew_toward(self.u_sent, self.u_limited, t - self.t_command), 3)
+        longest = longest_slew_step_s(self.clock.ratio())
+        u = round(self.cfg.supply.slew_toward(self.u_sent, self.u_limited, t - self.t_command, longest), 3)
         if abs(u - self.u_sent) >= SETPOINT_STEP_V / 2 and host_s - self.host_command >= MIN_COMMAND_INTERVAL_S:
             self._log_command(t, u)
             self.supply.set_voltage(u)

@@ -116,14 +116,14 @@ class SupplyConfig:
         """Where the supply is: the VISA address or the serial port (for messages)."""
         return self.visa_address if self.visa_address is not None else self.port
 
-    def slew_toward(self, u_from_V: float, u_to_V: float, dt_s: float) -> float:
+    def slew_toward(self, u_from_V: float, u_to_V: float, dt_s: float, longest_s: float = MAX_SLEW_STEP_S) -> float:
         """The next setpoint (V) from ``u_from_V`` toward ``u_to_V`` after ``dt_s`` (s) at the slew rate.
 
-        One step covers at most MAX_SLEW_STEP_S of the slew, however long ``dt_s``: a
-        host that was held up (a loaded machine) then ramps on at the slew rate
+        One step covers at most ``longest_s`` (s) of the slew, however long ``dt_s``:
+        a host that was held up (a loaded machine) then ramps on at the slew rate
         instead of sending the whole change in one command.
         """
-        step = self.slew_V_per_s * min(max(dt_s, 0.0), MAX_SLEW_STEP_S)
+        step = self.slew_V_per_s * min(max(dt_s, 0.0), longest_s)
         return u_from_V + min(max(u_to_V - u_from_V, -step), step)
 
     def setpoint_V(self, u_V: float) -> float:

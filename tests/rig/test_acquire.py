@@ -28,9 +28,9 @@ from model.integrate import simulate
 from model.params import paper_params, params_to_toml
 from model.voltage import VoltageProfile
 from pipeline.data.recording import PARTIAL_SUFFIX, read_recording
-from rig.acquire import (EXIT_CODES, DeviceClock, acquire, dry_run, initial_state, load_truth, rawlog_path,
-                         recording_from_rawlog, recover, truth_path)
-from rig.config import MAX_SLEW_STEP_S, load_rig_config, rig_config_from_toml
+from rig.acquire import (EXIT_CODES, DeviceClock, acquire, dry_run, initial_state, load_truth, longest_slew_step_s,
+                         rawlog_path, recording_from_rawlog, recover, truth_path)
+from rig.config import load_rig_config, rig_config_from_toml
 from rig.rawlog import CHUNK, EVENT, RawLogWriter, read_rawlog
 from rig.replay import ReplayRig
 from rig.simdevice import Faults, ModelPlant, SimRig
@@ -222,18 +222,18 @@ def test_a_ramp_profile_from_toml_is_followed_in_device_time(tmp_path):
     # intervals this run really had, read from its applied profile), never leads it
     # from the ramp (once the slew from 0 V to its start is over) through the hold at -6 V to the end
     # -- or, after a turn so late that its command was held to one step of the slew
-    # (MAX_SLEW_STEP_S), by what such held steps left over
+    # (longest_slew_step_s), by what such held steps left over
     ramp = (rec.time_s > lead + 0.3 + 2.0 / BASE.supply.slew_V_per_s + 0.1) & (rec.time_s < lead + 1.6)
     assert ramp.sum() > 1.0 * RATE
     applied = VoltageProfile.from_json(rec.meta.voltage_profile)
     t_cmd, u_cmd = np.array(applied.t_s[::2]), np.array(applied.u_V[::2])
-    held = np.abs(np.diff(u_cmd, prepend=0.0)) >= BASE.supply.slew_V_per_s * MAX_SLEW_STEP_S - 0.0011
+    held = np.abs(np.diff(u_cmd, prepend=0.0)) >= BASE.supply.slew_V_per_s * longest_slew_step_s(sim.speed) - 0.0011
     i = np.searchsorted(t_cmd, rec.time_s[ramp], side="right") - 1
     since = rec.time_s[ramp] - t_cmd[i]
     lag = rec.voltage_V[ramp] - target[ramp]  # the ramp goes down: trailing it is a positive difference
     assert np.all(lag >= -0.0011)
     assert np.all((lag <= 4.0 * (since + 1.0 / RATE) + 0.0011) | held[i])
-    assert np.all(np.abs(np.diff(u_cmd[:-1])) <= BASE.supply.slew_V_per_s * MAX_SLEW_STEP_S + 0.0011)
+    assert np.all(np.abs(np.diff(u_cmd[:-1])) <= BASE.supply.slew_V_per_s * longest_slew_step_s(sim.speed) + 0.0011)
     assert np.median(since) < 0.1 * sim.speed  # and commands go out while the ramp runs, not once at its end
     assert applied.u_V[::2][-2] == -6.0 and np.all(rec.voltage_V[rec.time_s < lead] == 0.0)  # -6 V, then 0 V
     assert np.all(rec.voltage_V <= 0.0) and rec.voltage_V.min() == -6.0  # never beyond the profile
@@ -262,7 +262,7 @@ def test_a_host_that_reads_late_still_times_its_commands_by_the_device(tmp_path)
     ct, cu = np.array(applied.t_s[::2]), np.array(applied.u_V[::2])
     assert len(cu) >= 3 and cu.min() == -9.0  # the host's turns are few: so are the slew's steps
     # but however late a turn, no command is more than a short stretch of the slew (0 V to -9 V in one was seen)
-    assert np.all(np.abs(np.diff(cu[:-1], prepend=0.0)) <= BASE.supply.slew_V_per_s * MAX_SLEW_STEP_S + 0.0011), cu
+    assert np.all(np.abs(np.diff(cu[:-1], prepend=0.0)) <= BASE.supply.slew_V_per_s * longest_slew_step_s(sim.speed) + 0.0011), cu
     assert_commands_timed(ct[:-1], cu[:-1], sim, device_times(rec, sim))  # the last, 0 V, is the shutdown's
 
 
