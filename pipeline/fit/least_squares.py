@@ -15,10 +15,12 @@ one conversion, ``ParameterSpace.standard_errors``).
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from model.errors import RigError
 from pipeline.fit.objective import Objective
@@ -29,6 +31,23 @@ __all__ = ["forward_jacobian", "FAILED_RESIDUAL", "LeastSquares", "trust_region"
 FAILED_RESIDUAL = 1e3
 """Stands for each residual of a vector whose simulation failed: far worse than any fit, so the trust region
 steps back."""
+
+
+def one_blas_thread(func):
+    """Run ``func`` with the linear algebra (BLAS) on one thread.
+
+    The fits' simulations take every core; BLAS's own threads, which wait
+    for work by spinning, then compete with them, and a fit on three 60 s runs
+    took 17-21 % longer with two BLAS threads than with one on two cores
+    (docs/speed.md). One thread also makes a fit's result independent of the
+    machine's BLAS thread count (summation order): with two, the same fit ended
+    at another F_O in the 4th digit.
+    """
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return func(*args, **kwargs)
+    return wrapper
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +63,7 @@ class LeastSquares:
     jacobian_r: np.ndarray | None  # the residual vector where it was computed
 
 
+@one_blas_thread
 def trust_region(objective: Objective, x, max_evaluations: int, *, differences: str = "central",
                  tol: float = 1e-8) -> LeastSquares:
     """Minimise |r(x)|^2 from the scaled point x by scipy's bounded trust region (at most ``max_evaluations``).
@@ -124,6 +144,7 @@ def trust_region(objective: Objective, x, max_evaluations: int, *, differences: 
                         jacobian=J, jacobian_r=r_J)
 
 
+@one_blas_thread
 def forward_jacobian(objective: Objective, x) -> tuple[np.ndarray, np.ndarray] | None:
     """(J, r): the residual vector r(x) and dr/dx by forward differences (step ``config.sens_step``).
 
@@ -210,6 +231,7 @@ def residual_covariance(J, r, blocks: Sequence[slice], block_noise=None):
     return cov, svals, V, dir_se, taus, n_eff
 
 
+@one_blas_thread
 def standard_errors(objective: Objective, x, J, r) -> tuple[np.ndarray, np.ndarray]:
     """(standard errors in x, in SI) at the scaled point x from a Jacobian J and its residual r."""
     blocks = [sl for _, _, sl in objective.residual_layout()]
