@@ -15,6 +15,7 @@ on. Velocities and extra states use ``atol + rtol * |y|`` as scipy does.
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import os
@@ -507,7 +508,6 @@ class SimResult:
     phi: np.ndarray
     theta_dot: np.ndarray
     phi_dot: np.ndarray
-    voltage: np.ndarray
     extra: np.ndarray
     sections: Sections
     y_final: np.ndarray
@@ -527,6 +527,16 @@ class SimResult:
     @property
     def success(self) -> bool:
         return self.status == STATUS_OK
+
+    @functools.cached_property
+    def voltage(self) -> np.ndarray:
+        """The motor voltage u (V) at each sample time ``t``.
+
+        Worked out when first asked for: a fit's thousands of simulations never
+        ask, and it cost them some 4 % of a simulation with output.
+        """
+        kt, ku = self.profile.arrays()
+        return _voltages(self.t, kt, ku, self.profile.before_V)
 
 
 def initial_state(params: Params, y0=None, u_before_V: float = 0.0) -> np.ndarray:
@@ -631,7 +641,7 @@ def simulate(params: Params, u=0.0, y0=None, t_span=(0.0, 60.0), rate_hz: float 
     return SimResult(
         t=t, theta=out[0] + dth if dth else out[0], phi=out[1] + dphi if dphi else out[1],
         theta_dot=out[2] if velocities else empty, phi_dot=out[3] if velocities else empty,
-        voltage=_voltages(t, kt, ku, profile.before_V), extra=out[4:] if velocities else np.empty((n - 4, 0)),
+        extra=out[4:] if velocities else np.empty((n - 4, 0)),
         sections=sec, y_final=y_fin, t_final=float(t_fin), nfev=int(nfev),
         nsteps=int(nsteps), nreject=int(nrej), status=int(status), message=_MESSAGES[int(status)],
         params=params, profile=profile, y0=y, rtol=rtol, atol=atol, rate_hz=rate_hz)
