@@ -89,6 +89,20 @@ one = {"max_causes": 1} if "max_causes" in dm.DiagnoseSettings.__dataclass_field
 dm.diagnose(runs, P, cfg, dm.DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2, **one))
 print(time.perf_counter() - t)
 """,
+    # issue 14's diagnosis: three 60 s runs with phi-offset hidden (benchmarks/bench_diagnose.py's), rig diagnose's
+    # defaults (whole catalogue, rounds, discovery); only for commits that have bench_diagnose.py
+    "diagnosis60": r"""
+import sys
+sys.path.insert(0, "benchmarks")
+from bench_diagnose import runs_with
+from pipeline.fit.config import paper_fit_config
+from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+runs = runs_with("phi-offset", 60.0)
+t = time.perf_counter()
+d = diagnose(runs, P, paper_fit_config(), DiagnoseSettings())
+assert d.cause == "phi-offset", d.cause
+print(time.perf_counter() - t)
+""",
 }
 
 
