@@ -10,6 +10,7 @@ Prints the wall time of each stage (`report.json` has the same under
 checked to name the same.
 
     python benchmarks/bench_diagnose.py [--effect phi-offset] [--duration 60] [--workers N]
+    python benchmarks/bench_diagnose.py --effect guide-tilt,air-drag      # two at once
 """
 from __future__ import annotations
 
@@ -40,7 +41,10 @@ VALUES = {"phi-offset": dict(delta_phi=0.02), "guide-tilt": dict(alpha=0.005),
 
 
 def runs_with(effect: str, duration_s: float, seed: int = 0):
-    p = paper_params() if effect == "none" else paper_params().with_effect(effect, **VALUES[effect])
+    """The three runs with ``effect`` hidden ("none", one name, or names joined by commas: all at once)."""
+    p = paper_params()
+    for name in ([] if effect == "none" else effect.split(",")):
+        p = p.with_effect(name, **VALUES[name])
     rng, q, cfg = np.random.default_rng(seed), 2 * math.pi / 4096, paper_fit_config()
     out = []
     for u in U0:
@@ -55,12 +59,15 @@ def runs_with(effect: str, duration_s: float, seed: int = 0):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--effect", default="phi-offset", choices=sorted(VALUES))
+    ap.add_argument("--effect", default="phi-offset",
+                    help=f"what is hidden: none, or one or more (comma-separated) of {', '.join(sorted(VALUES)[:-1])}")
     ap.add_argument("--duration", type=float, default=60.0, help="s per run")
     ap.add_argument("--workers", type=int, default=None, help="threads (default: all cores)")
     args = ap.parse_args()
-    if args.effect != "none":
-        effect_by_name(args.effect)
+    for name in ([] if args.effect == "none" else args.effect.split(",")):
+        if name not in VALUES:
+            ap.error(f"--effect: no magnitude here for {name!r}; known: {', '.join(sorted(VALUES))}")
+        effect_by_name(name)
     runs = runs_with(args.effect, args.duration)
     load0, t0 = os.getloadavg()[0], time.perf_counter()
     d = diagnose(runs, paper_params(), paper_fit_config(), DiagnoseSettings(workers=args.workers))
@@ -70,7 +77,10 @@ def main():
     for stage, s in sorted(d.seconds.items(), key=lambda kv: -kv[1]):
         if stage != "total":
             print(f"  {stage:<36} {s:7.1f} s  {s / d.seconds['total']:5.1%}")
-    print(f"named: {d.cause} (tie: {', '.join(d.ambiguous) or 'none'}); "
+    named = ", ".join(f"{c.name} ({c.magnitude:.4g} +- {c.magnitude_se:.2g}, gain {c.gain_percent:.1f} %, z {c.z:.1f})"
+                      for c in d.causes)
+    print(f"hidden: {args.effect} ({', '.join(f'{k} = {v:g}' for n in args.effect.split(',') for k, v in VALUES.get(n, {}).items())})")
+    print(f"named: {named or 'nothing'} (tie: {', '.join(d.ambiguous) or 'none'}); "
           f"discovery: {'accepted' if d.discovery and d.discovery.accepted else 'none accepted'}; "
           f"unexplained: {d.unexplained}")
 
