@@ -121,3 +121,28 @@ def test_two_hidden_effects_are_both_named_and_the_search_stops(pair):
         assert found[name].magnitude == pytest.approx(values[head], rel=0.3)
     assert d.rounds[-1].cause is None and len(d.rounds) == 3
     assert not d.unexplained
+
+
+@pytest.mark.xfail(reason="a wrong cause with confidence, seen 2026-12-21 (docs/diagnose.md, 'A wrong cause named "
+                          "first'): both the tilt and crank-imbalance predict the -10.8 V run from the others 26-41 "
+                          "times worse than the paper's model, and the imbalance is the more consistent elsewhere",
+                   strict=False)
+def test_a_tilt_with_air_drag_at_60_s_names_no_wrong_cause():
+    """The tilt and the drag of benchmarks/bench_diagnose.py at 60 s, the whole catalogue: whatever is named is hidden.
+
+    Seen with the benchmark's runs: crank-imbalance named first (z 113.8, total held-out gain -4044 %), then
+    phi-offset, then air-drag; the hidden tilt (z 106.9, -2597 %) never.
+    """
+    from pipeline.data.runs import prepare_run
+    from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
+    from pipeline.fit.config import paper_fit_config
+    from test_diagnose import U0
+
+    cfg = paper_fit_config()
+    hidden = P.with_effect("guide-tilt", alpha=0.005).with_effect("air-drag", c_a=1e-5, r_a=0.1)
+    runs = [prepare_run(r, cfg, source=str(u)) for r, u in zip(hidden_runs(hidden, 60.0, seed=0), U0)]
+    d = diagnose(runs, P, cfg, DiagnoseSettings(discover=False))
+    named = [c.name for c in d.causes]
+    print("named:", named, [[(c.effect, round(c.z, 1), round(c.gain, 2)) for c in r.candidates] for r in d.rounds])
+    assert set(named) <= {"guide-tilt", "air-drag"}, named
+    assert named, "nothing named: at these sizes both are far above the thresholds of docs/effects.md"
