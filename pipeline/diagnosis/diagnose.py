@@ -360,8 +360,11 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     different regimes one left-out run can be a regime the others do not
     cover, and its extrapolation error, not the effect, then decides the
     total (docs/diagnose.md); so the best is the significant candidate of
-    largest z. ``cands``: best held-out gain first; ``names``: of the runs,
-    for the notes.
+    largest z. But where that best one's total held-out F_O is worse than the
+    model's, its lead rests on a run it does not predict, and a significant
+    candidate that fits all runs better than it (by more than tie_z standard
+    deviations of the noise's F_O) ties with it. ``cands``: best held-out gain
+    first; ``names``: of the runs, for the notes.
     """
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
     notes = []
@@ -373,11 +376,30 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
         best = max(significant, key=lambda c: c.z)
         ties = [other.effect for other in significant
                 if other is not best and paired_z(other.held_out, best.held_out)[0] < settings.tie_z]
+        # When the best one's total held-out F_O is worse than the model's, its lead rests on runs it does not
+        # predict (a left-out run it extrapolates to badly, where it parts from the recording): then a
+        # significant candidate that fits all runs better than it, by more than tie_z of the noise's F_O, ties
+        # with it (seen: crank-imbalance named over a hidden tilt, both 26-41 times worse than the model on one
+        # left-out run, the tilt the better fit; docs/diagnose.md)
+        disputed = [other.effect for other in significant
+                    if other is not best and other.effect not in ties and best.gain < 0
+                    and best.fit.f - other.fit.f > settings.tie_z * _noise_sd(best)]
         head = effect_by_name(best.effect).param(effect_by_name(best.effect).headline)
+        if ties or disputed:
+            ambiguous = (best.effect, *ties, *disputed)
         if ties:
-            ambiguous = (best.effect, *ties)
-            notes.append(f"{' and '.join(ambiguous)} explain the held-out runs equally well (their difference "
-                         f"is below z = {settings.tie_z:g}); the data cannot tell them apart, so no cause is named")
+            notes.append(f"{' and '.join((best.effect, *ties))} explain the held-out runs equally well (their "
+                         f"difference is below z = {settings.tie_z:g}); the data cannot tell them apart, so no cause "
+                         "is named")
+        if disputed:
+            worst = int(np.argmin(best.run_gains))
+            notes.append(f"{best.effect} is the more consistent on held-out runs (z = {best.z:.1f}) but its total "
+                         f"held-out F_O is worse than the model's ({names[worst]} predicted "
+                         f"{-100 * best.run_gains[worst]:.0f} % worse), and {' and '.join(disputed)} fit all runs "
+                         f"better (by more than {settings.tie_z:g} standard deviations of the noise's F_O): the "
+                         "held-out runs and the fit disagree, so no cause is named")
+        if ambiguous:
+            pass  # no cause; the notes above say why
         elif not abs(best.magnitude) > z_crit * best.magnitude_se:
             # a gain with a size indistinguishable from zero is the extra parameter bending the fit, not the
             # effect (seen: air drag of 1.8e-8 +- 1e-7 N m s^2 at z = 4.3 on a rig whose missing torque was
@@ -538,6 +560,11 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         extended_series=tuple(rm.clean if rm else None for rm in ext_rm), chaos=chaos,
         notes=base.notes + tuple(notes), causes=tuple(causes), rounds=tuple(rounds), discovery=discovery,
         seconds=clock)
+
+
+def _noise_sd(c: Candidate) -> float:
+    """The standard deviation of the noise's F_O that the candidate's fit_z is in units of (inf: unknown)."""
+    return c.fit_gain / c.fit_z if c.fit_z > 0 and math.isfinite(c.fit_z) else math.inf
 
 
 def _only_effects(params: Params, keep: Sequence[str]) -> Params:

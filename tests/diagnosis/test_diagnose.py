@@ -251,15 +251,52 @@ def test_two_hidden_effects_are_both_named_one_after_the_other():
     assert not d.unexplained
 
 
-def _candidate(effect, z, magnitude, se, run_gains=(0.5, 0.5, 0.5)):
+def _candidate(effect, z, magnitude, se, run_gains=(0.5, 0.5, 0.5), f=1e-4, gain=0.5, fit_z=100.0):
+    """A candidate as the decision sees it; fit_gain / fit_z = 1e-6, the noise's F_O standard deviation."""
     from pipeline.diagnosis.diagnose import Candidate
     from pipeline.diagnosis.fits import Fit
     from pipeline.diagnosis.motion import SignatureScore
 
-    fit = Fit(effect, P, 1e-4, (), np.zeros(0), np.zeros(0), 1, 0.0)
+    fit = Fit(effect, P, f, (), np.zeros(0), np.zeros(0), 1, 0.0)
     return Candidate(effect=effect, signature=SignatureScore(effect, 0.0, {}, ""), fit=fit, folds=(), held_out=(),
-                     objective=1e-3, gain=0.5, z=z, fit_gain=1.0, fit_z=100.0, magnitude=magnitude, magnitude_se=se,
-                     fold_magnitudes=(), screen_gain=0.0, run_gains=run_gains)
+                     objective=1e-3, gain=gain, z=z, fit_gain=1e-6 * fit_z, fit_z=fit_z, magnitude=magnitude,
+                     magnitude_se=se, fold_magnitudes=(), screen_gain=0.0, run_gains=run_gains)
+
+
+def _three_held_out(level: float, n: int = 99_000) -> tuple[HeldOut, ...]:
+    """Three left-out runs whose squared residual scatters around ``level`` at every grid point (the same
+    scatter at every level: a lower level is better revolution by revolution)."""
+    rng = np.random.default_rng(7)
+    return tuple(_held_out(level * np.abs(rng.normal(1.0, 0.1, n)) * 1e-6) for _ in range(3))
+
+
+def test_a_lead_that_rests_on_a_run_no_candidate_predicts_is_disputed_by_the_better_fit():
+    """The case seen at 60 s with a tilt and air drag hidden: the imbalance more consistent on held-out runs
+    (z 113.8 against 106.9), but -4045 % in total, and the tilt the better fit of all runs (docs/diagnose.md)."""
+    from pipeline.diagnosis.diagnose import decide
+
+    settings, names = DiagnoseSettings(), ["-10.8 V", "-8 V", "-6.5 V"]
+    imb = replace(_candidate("crank-imbalance", 113.8, 8.8e-4, 1.2e-4, run_gains=(-41.6, 0.894, 0.954), gain=-40.4,
+                             f=0.05, fit_z=212084.0), held_out=_three_held_out(0.9))
+    # the tilt's F_O on all runs lower by the two fit_z's difference (noise sd 1e-6 in _candidate's units)
+    tilt = replace(_candidate("guide-tilt", 106.9, 5.17e-3, 1.9e-5, run_gains=(-26.7, 0.877, 0.955), gain=-26.0,
+                              f=0.05 - 1e-6 * (229330.0 - 212084.0), fit_z=229330.0),
+                   held_out=_three_held_out(1.0))
+    assert paired_z(tilt.held_out, imb.held_out)[0] > settings.tie_z  # no tie on held-out runs
+    sd = 1e-6
+    d = decide([tilt, imb], settings, names)
+    assert d.cause is None and set(d.ambiguous) == {"crank-imbalance", "guide-tilt"}, d.notes
+    assert any("-10.8 V predicted 4160 % worse" in n and "guide-tilt fit all runs better" in n for n in d.notes)
+    # the same lead with a total held-out gain: the most consistent is named, as before
+    d = decide([replace(tilt, gain=0.5), replace(imb, gain=0.6)], settings, names)
+    assert d.cause == "crank-imbalance" and d.ambiguous == ()
+    # a worse total, but no candidate fits better: named, with the note on the run it extrapolates to
+    worse_fit = replace(tilt, fit=replace(tilt.fit, f=0.06))
+    d = decide([worse_fit, imb], settings, names)
+    assert d.cause == "crank-imbalance" and any("total held-out F_O is higher" in n for n in d.notes)
+    # a better fit by less than tie_z noise standard deviations does not dispute
+    close = replace(tilt, fit=replace(tilt.fit, f=imb.fit.f - 1.5 * sd))
+    assert decide([close, imb], settings, names).cause == "crank-imbalance"
 
 
 def test_a_cause_needs_a_size_the_fit_determines():

@@ -123,15 +123,12 @@ def test_two_hidden_effects_are_both_named_and_the_search_stops(pair):
     assert not d.unexplained
 
 
-@pytest.mark.xfail(reason="a wrong cause with confidence, seen 2026-12-21 (docs/diagnose.md, 'A wrong cause named "
-                          "first'): both the tilt and crank-imbalance predict the -10.8 V run from the others 26-41 "
-                          "times worse than the paper's model, and the imbalance is the more consistent elsewhere",
-                   strict=False)
 def test_a_tilt_with_air_drag_at_60_s_names_no_wrong_cause():
     """The tilt and the drag of benchmarks/bench_diagnose.py at 60 s, the whole catalogue: whatever is named is hidden.
 
-    Seen with the benchmark's runs: crank-imbalance named first (z 113.8, total held-out gain -4044 %), then
-    phi-offset, then air-drag; the hidden tilt (z 106.9, -2597 %) never.
+    Seen with the benchmark's runs before the dispute rule (docs/diagnose.md): crank-imbalance named first
+    (z 113.8, total held-out gain -4044 %), then phi-offset, then air-drag; the hidden tilt (z 106.9, -2597 %)
+    never. With it: crank-imbalance and guide-tilt ambiguous, nothing named.
     """
     from pipeline.data.runs import prepare_run
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
@@ -145,4 +142,5 @@ def test_a_tilt_with_air_drag_at_60_s_names_no_wrong_cause():
     named = [c.name for c in d.causes]
     print("named:", named, [[(c.effect, round(c.z, 1), round(c.gain, 2)) for c in r.candidates] for r in d.rounds])
     assert set(named) <= {"guide-tilt", "air-drag"}, named
-    assert named, "nothing named: at these sizes both are far above the thresholds of docs/effects.md"
+    # a tie is an honest answer ("ambiguous"), as long as the hidden one is in it
+    assert named or "guide-tilt" in d.ambiguous or "air-drag" in d.ambiguous, (named, d.ambiguous)
