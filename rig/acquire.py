@@ -48,6 +48,7 @@ MIN_COMMAND_INTERVAL_S = 0.02  # host time between two setpoints (a SCPI command
 SETPOINT_STEP_V = 0.001  # the supply is told volts with 3 decimals
 INITIAL_WINDOW_S = 0.02  # device time over which the initial angular velocities are fitted
 STATUS_INTERVAL_S = 0.25  # live display updates, host time
+RAWLOG_FORMAT = "pendulum-rig raw log"
 
 
 def longest_slew_step_s(clock_ratio: float) -> float:
@@ -59,7 +60,6 @@ def longest_slew_step_s(clock_ratio: float) -> float:
     keeps its rate.
     """
     return max(MAX_SLEW_STEP_S, 2.0 * MIN_COMMAND_INTERVAL_S * clock_ratio)
-RAWLOG_FORMAT = "pendulum-rig raw log"
 
 
 def rawlog_path(out) -> Path:
@@ -641,9 +641,8 @@ class _Run:
         if t is None:
             return  # no frame yet: nothing to time the profile by
         target = self.plan.target_V(t)
-        if self.t_limited is not None:  # the slew line, in device time
-            step = self.plan.slew_V_per_s * max(t - self.t_limited, 0.0)
-            self.u_limited += min(max(target - self.u_limited, -step), step)
+        if self.t_limited is not None:  # the slew line, in device time (no bound on a turn's stretch of it)
+            self.u_limited = self.cfg.supply.slew_toward(self.u_limited, target, t - self.t_limited, math.inf)
         self.t_limited = t
         # and no command further from the last than a short stretch of that line (a late turn)
         longest = longest_slew_step_s(self.clock.ratio())

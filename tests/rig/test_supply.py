@@ -83,29 +83,22 @@ def test_errors_in_the_queue_raise_with_their_codes():
         peer.check()
 
 
-def test_ramp_follows_the_slew_limit():
-    # 100 V/s, a setpoint every 0.02 s: 2 V steps from the read-back 0 V to -5 V.
+@pytest.mark.parametrize("slew, held_s, sent", [
+    # 100 V/s, a setpoint every 0.02 s: 2 V steps from the read-back 0 V to -5 V
+    (100.0, 0.02, ("0.000", "-2.000", "-4.000", "-5.000")),
+    # 20 V/s, a host held up for 1 s before each setpoint: steps of at most 20 V/s * 0.05 s, not one jump
+    (20.0, 1.0, ("0.000", "-1.000", "-2.000", "-3.000")),
+], ids=["on time", "late"])
+def test_ramp_follows_the_slew_limit_and_a_late_ramp_does_not_jump(slew, held_s, sent):
     script = [IDN, ("VOLT?", "0.000")]
-    for v in ("0.000", "-2.000", "-4.000", "-5.000"):
+    for v in sent:
         script += [(f"VOLT {v}", None), NO_ERROR]
     clock = [0.0]
     with ScriptedPeer(script) as peer:
-        with Supply(_cfg(peer.path, slew=100.0)) as sup:
-            sup.ramp_to(-5.0, dt_s=0.02, clock=lambda: clock[0], sleep=lambda dt: clock.__setitem__(0, clock[0] + dt))
-            assert sup.u_V == -5.0
-        peer.check()
-
-
-def test_a_late_ramp_ramps_on_instead_of_jumping():
-    # 20 V/s, and a host held up for 1 s before each setpoint: steps of at most 20 V/s * 0.05 s.
-    script = [IDN, ("VOLT?", "0.000")]
-    for v in ("0.000", "-1.000", "-2.000", "-3.000"):
-        script += [(f"VOLT {v}", None), NO_ERROR]
-    clock = [0.0]
-    with ScriptedPeer(script) as peer:
-        with Supply(_cfg(peer.path, slew=20.0)) as sup:
-            sup.ramp_to(-3.0, clock=lambda: clock[0], sleep=lambda dt: clock.__setitem__(0, clock[0] + 1.0))
-            assert sup.u_V == -3.0
+        with Supply(_cfg(peer.path, slew=slew)) as sup:
+            sup.ramp_to(float(sent[-1]), dt_s=0.02, clock=lambda: clock[0],
+                        sleep=lambda dt: clock.__setitem__(0, clock[0] + held_s))
+            assert sup.u_V == float(sent[-1])
         peer.check()
 
 
