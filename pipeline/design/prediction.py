@@ -20,6 +20,7 @@ from pipeline.data.noise import measure, recording_steps
 from pipeline.data.runs import Run, on_grid, prepare_run
 from pipeline.data.signals import AngleSeries
 from pipeline.data.simulation import simulate_recording
+from pipeline.diagnosis.noise import GROWTH
 from pipeline.diagnosis.noise import remeasure
 from pipeline.fit.config import FitConfig
 
@@ -103,10 +104,6 @@ def predict(params: Params, profile: VoltageProfile, duration_s: float, config: 
         if cut.length_rad < 4 * math.pi:
             return None
     return Prediction(run, measured, noisy, horizon)
-
-
-GROWTH = 2.0
-"""How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
 
 
 def predictable_seconds(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, run: Run,

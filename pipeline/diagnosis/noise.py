@@ -62,6 +62,11 @@ class Remeasured:
     measured: AngleSeries
     noise: NoiseLevel          # RMS of measured minus clean on the grid: the measurement's floor
     extra_noise_rad: tuple[float, float]  # white noise on theta, phi beyond the encoders' quantisation
+    predictable_s: float = math.inf       # how long the model's own motion stays predictable (s from the start)
+
+
+GROWTH = 2.0
+"""How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
 
 
 def simulate_measured(run: Run, config: FitConfig, params: Params, seed: int = 0):
@@ -107,7 +112,30 @@ def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Rem
     noise = NoiseLevel(theta_rad=float(extra[0]), phi_rad=_rms(measured.phi_rad - clean.phi_rad),
                        omega_rad_s=_rms(measured.omega_f_rad_s - clean.omega_f_rad_s),
                        theta_step_rad=steps[0], phi_step_rad=steps[1])
-    return Remeasured(clean, measured, noise, (float(extra[0]), float(extra[1])))
+    return Remeasured(clean, measured, noise, (float(extra[0]), float(extra[1])),
+                      predictable_seconds(run, config, params, clean, steps[1]))
+
+
+def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float) -> float:
+    """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
+    (``count_rad``) away in phi stay within GROWTH counts of each other; inf: the whole run.
+
+    Beyond it the motion is sensitive to its start (chaos, or a transient near
+    a bifurcation): no model, right or wrong, can follow the recording point
+    by point, and a residual there says nothing about a missing effect.
+    """
+    from model.integrate import simulate
+
+    count = count_rad or 1e-3
+    y0 = list(run.y0(params))
+    y0[1] += count
+    end = float(clean.t_s[-1]) if len(clean) else run.end_s
+    twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
+    if not twin.success:
+        return 0.0
+    tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
+    apart = np.flatnonzero(np.abs(tw.phi_rad - clean.phi_rad) > GROWTH * count)
+    return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
 
 
 def _rms(x) -> float:
@@ -120,7 +148,8 @@ class Leftover:
 
     noise: RMS of the model's own simulation re-measured minus clean
     (:func:`remeasure`); systematic: the residual's RMS with that noise taken
-    out in quadrature. Both on the angle grid, through the same filter.
+    out in quadrature. Both on the angle grid, through the same filter, over
+    the first ``predictable_s`` of the run if the model's motion is chaotic.
     """
 
     run: str
@@ -128,6 +157,7 @@ class Leftover:
     phi_noise_rad: float
     omega_systematic_rad_s: float
     omega_noise_rad_s: float
+    predictable_s: float | None = None   # judged only this far into the run (s): the model's motion is chaotic beyond
 
     @property
     def above_noise(self) -> bool:
@@ -141,11 +171,20 @@ class Leftover:
 WELL_ABOVE = 3.0
 
 
-def leftover(name: str, exp: AngleSeries, rm: Remeasured | None) -> Leftover:
-    """What a model still gets wrong in one run, beyond what the measurement alone explains."""
+def leftover(name: str, exp: AngleSeries, rm: Remeasured | None, t0_s: float = 0.0) -> Leftover:
+    """What a model still gets wrong in one run, beyond what the measurement alone explains.
+
+    Judged over the part of the run the model can predict (``rm.predictable_s``
+    after the run's start ``t0_s``, s): beyond it the motion is chaotic and no
+    model follows it point by point. A wrong model's residual is above the
+    noise well within it.
+    """
     if rm is None:
         return Leftover(name, math.inf, math.nan, math.inf, math.nan)
-    tot_phi = _rms(exp.phi_rad - rm.clean.phi_rad)
-    tot_om = _rms(exp.omega_f_rad_s - rm.clean.omega_f_rad_s)
+    n = len(exp) if not math.isfinite(rm.predictable_s) else max(
+        1, int(np.searchsorted(exp.t_s, t0_s + rm.predictable_s)))
+    tot_phi = _rms((exp.phi_rad - rm.clean.phi_rad)[:n])
+    tot_om = _rms((exp.omega_f_rad_s - rm.clean.omega_f_rad_s)[:n])
     return Leftover(name, math.sqrt(max(tot_phi ** 2 - rm.noise.phi_rad ** 2, 0.0)), rm.noise.phi_rad,
-                    math.sqrt(max(tot_om ** 2 - rm.noise.omega_rad_s ** 2, 0.0)), rm.noise.omega_rad_s)
+                    math.sqrt(max(tot_om ** 2 - rm.noise.omega_rad_s ** 2, 0.0)), rm.noise.omega_rad_s,
+                    rm.predictable_s if n < len(exp) else None)

@@ -36,7 +36,8 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
     def left(lo: Leftover) -> dict:
         return dict(run=lo.run, phi_systematic_rad=_finite(lo.phi_systematic_rad), phi_noise_rad=_finite(lo.phi_noise_rad),
                     omega_systematic_rad_s=_finite(lo.omega_systematic_rad_s),
-                    omega_noise_rad_s=_finite(lo.omega_noise_rad_s), above_noise=lo.above_noise)
+                    omega_noise_rad_s=_finite(lo.omega_noise_rad_s), above_noise=lo.above_noise,
+                    predictable_s=lo.predictable_s)
 
     def found(disc) -> dict | None:
         if disc is None:

@@ -104,3 +104,51 @@ def test_run_residuals_needs_one_full_turn_after_the_start():
         else:
             with pytest.raises(RigError, match="one full turn after the first 1"):
                 run_residuals("run", exp, sim, nl, skip_rad=2 * math.pi)
+
+
+def test_what_is_left_is_judged_over_the_part_of_a_chaotic_run_the_model_can_predict():
+    """A chaotic run: the model matches the recording to the noise for 5 s, its own motion's horizon, then the
+    two part for good, as they must."""
+    from dataclasses import replace
+
+    from pipeline.diagnosis.noise import Remeasured, leftover
+    from pipeline.diagnosis.residuals import NoiseLevel
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 10.0, 1e-3)
+    theta = -2.0 * math.pi * t
+    phi_model = 0.8 * np.sin(3.0 * t)
+    parted = np.where(t < 5.0, 0.0, 1e-3 * np.exp(4.0 * (t - 5.0)))   # grows from the noise, as chaos does
+    noise = 1e-3
+    model = angle_series(t, theta, phi_model)
+    recording = angle_series(t, theta, phi_model + parted + noise * rng.standard_normal(t.size))
+    level = NoiseLevel(theta_rad=0.0, phi_rad=noise, omega_rad_s=1.0, theta_step_rad=0.0, phi_step_rad=0.0)
+    predictable = Remeasured(model, model, level, (0.0, 0.0))
+    assert leftover("chaotic", recording, predictable).above_noise   # judged over the whole run
+    chaotic = replace(predictable, predictable_s=5.0)
+    judged = leftover("chaotic", recording, chaotic)
+    assert not judged.above_noise and judged.predictable_s == 5.0, judged
+    # a model wrong from the start is still seen as wrong within its horizon
+    wrong = leftover("wrong", angle_series(t, theta, phi_model + 0.02 * np.sin(t) + parted), chaotic)
+    assert wrong.above_noise and wrong.phi_systematic_rad > 5 * noise
+
+
+def test_a_chaotic_motion_is_predictable_for_a_while_and_a_periodic_one_for_the_whole_run():
+    """The twin one encoder count apart: at -9.6 V (the chaotic band of Fig. 7) it parts within the run; at -6.5 V
+    (a periodic orbit) never."""
+    from model.params import paper_params
+    from model.voltage import VoltageProfile
+    from pipeline.data.runs import prepare_run
+    from pipeline.data.simulation import simulate_recording
+    from pipeline.diagnosis.noise import remeasure
+    from pipeline.fit.config import paper_fit_config
+
+    P, cfg = paper_params(), paper_fit_config()
+    horizons = {}
+    for u in (-9.6, -6.5):
+        rec = simulate_recording(P, VoltageProfile.step(u), 30.0, rate_hz=1000.0,
+                                 encoder=EncoderResolution(4096, 4096), hide_model=True)
+        run = prepare_run(rec, cfg, source=f"{u} V")
+        horizons[u] = remeasure(run, cfg, P).predictable_s
+    assert 1.0 < horizons[-9.6] < 30.0, horizons
+    assert horizons[-6.5] == math.inf, horizons
