@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -87,6 +87,7 @@ class DiagnoseSettings:
     scan_iterations: int = 5       # residual evaluations of the fit from each point of that scan
     family_alpha: float = 1e-3     # family-wise false-alarm rate over all candidates
     max_causes: int = 3            # rounds of the search: causes named one after another at most
+    look_ahead: bool = True        # a tie: one more round from each tied candidate, to see which pair explains
     tie_z: float = 2.0             # two candidates whose held-out difference is below this z are a tie
     derivative_window_s: float = 0.04   # Savitzky-Golay window for the measured accelerations, s
     decimate: int = 4              # every n-th sample in the signature regression
@@ -141,8 +142,11 @@ class Round:
     base_objective: float             # its held-out F_O
     candidates: tuple[Candidate, ...]  # best held-out gain first
     cause: str | None
-    ambiguous: tuple[str, ...]
+    ambiguous: tuple[str, ...]        # tied candidates (with a cause too: the tie the look-ahead settled)
     z_critical: float
+
+    def candidate(self, name: str) -> Candidate:
+        return next(c for c in self.candidates if c.effect == name)
 
 
 @dataclass(frozen=True, eq=False)
@@ -424,6 +428,39 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     return Decision(cause, ambiguous, z_crit, tuple(notes))
 
 
+def settle_tie(tied: Round, ahead: dict[str, Round], noise_sd: float, settings: DiagnoseSettings
+               ) -> tuple[str | None, str]:
+    """Which of a round's tied candidates the next round bears out, if any; and the note that says why.
+
+    ``ahead``: for each tied candidate, the round run from the model with it.
+    Each branch ends in a model: the tied candidate with the cause its next
+    round names (or alone, if that round names none). With a second effect in
+    the data, neither one-effect model is the rig and which of them predicts a
+    left-out run better says nothing about which effect is there (seen: a
+    tilt and an imbalance tied while air drag was missing, docs/diagnose.md);
+    the two-effect models can say. A branch wins only if its next round named
+    a cause and its model beats every other branch's on both counts the
+    decision uses: held-out runs (paired z above tie_z) and the fit on all
+    runs (F_O lower by more than tie_z standard deviations of the noise's
+    F_O). Otherwise the tie stands.
+    """
+    ends = {}
+    for name, nxt in ahead.items():
+        last = nxt.candidate(nxt.cause) if nxt.cause else tied.candidate(name)
+        ends[name] = (last, f"{name} then {nxt.cause}" if nxt.cause else f"{name} alone")
+    best = min(ends, key=lambda k: ends[k][0].fit.f)
+    b, label = ends[best]
+    others = [k for k in ends if k != best]
+    zs = {k: paired_z(ends[k][0].held_out, b.held_out)[0] for k in others}
+    rivals = ", ".join(f"{ends[k][1]} (held-out z = {zs[k]:.1f}, F_O {ends[k][0].fit.f:.3g})" for k in others)
+    if (ahead[best].cause is not None and all(zs[k] > settings.tie_z for k in others)
+            and all(ends[k][0].fit.f - b.fit.f > settings.tie_z * noise_sd for k in others)):
+        return best, (f"{' and '.join(tied.ambiguous)} tie; one round ahead from each, {label} explains the "
+                      f"held-out runs and all runs better (F_O {b.fit.f:.3g}) than {rivals}: {best} named")
+    return None, (f"{' and '.join(tied.ambiguous)} tie; one round ahead from each does not settle it: "
+                  f"{label} (F_O {b.fit.f:.3g}) against {rivals}")
+
+
 # ---------------------------------------------------------------------------
 # the diagnosis
 
@@ -492,18 +529,36 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     rounds, causes, notes, first = [], [], list(coverage_notes(runs)), None
     model, model_loo, model_config, found = base.fit, base_loo, config, ()
     remaining = list(candidates)
+    ahead = None   # a round already run by the look-ahead past a tie
     while remaining and len(causes) < max(1, settings.max_causes):
         tag = f"round {len(rounds) + 1}: " if rounds else ""
-        rnd, ranking, screens, round_notes = search_round(
-            runs, start if not rounds else model.params, model_config, model, model_loo, found, remaining,
-            floor.objective_sd, settings, names, say, clock, tag)
-        rounds.append(rnd)
+        if ahead is not None:
+            (rnd, ranking, screens, round_notes), ahead = ahead, None
+        else:
+            rnd, ranking, screens, round_notes = search_round(
+                runs, start if not rounds else model.params, model_config, model, model_loo, found, remaining,
+                floor.objective_sd, settings, names, say, clock, tag)
         notes.extend(round_notes)
         first = first or (ranking, screens)
         references = ranking.references
+        if (rnd.cause is None and rnd.ambiguous and settings.look_ahead
+                and len(causes) + 1 < max(1, settings.max_causes)):
+            say(f"{tag}{' and '.join(rnd.ambiguous)} tie: one round ahead from each")
+            branches = {}
+            for name in rnd.ambiguous:
+                c = rnd.candidate(name)
+                branches[name] = search_round(
+                    runs, c.fit.params, model_config.with_effect(name), c.fit, LeaveOneOut(c.folds, c.held_out),
+                    found + (name,), [e for e in remaining if e != name], floor.objective_sd, settings, names,
+                    say, clock, f"round {len(rounds) + 2} (after {name}): ")
+            winner, note = settle_tie(rnd, {k: b[0] for k, b in branches.items()}, floor.objective_sd, settings)
+            notes.append(f"{tag}{note}")
+            if winner is not None:
+                rnd, ahead = replace(rnd, cause=winner), branches[winner]
+        rounds.append(rnd)
         if rnd.cause is None:
             break
-        chosen = next(c for c in rnd.candidates if c.effect == rnd.cause)
+        chosen = rnd.candidate(rnd.cause)
         before = model_loo.objective
         causes.append(Cause(chosen.effect, chosen.magnitude, chosen.magnitude_se, chosen.values,
                             100.0 * (before - chosen.objective) / before if before > 0 else 0.0, chosen.z))
@@ -516,7 +571,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     # what is left is judged on the extended model fitted to all runs: held-out predictions also carry
     # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
     ext_rm = floor.remeasured if not causes else tuple(remeasure(r, config, extended) for r in runs)
-    left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
+    left = tuple(leftover(n, r.series, rm, r.t0_s) for n, r, rm in zip(names, runs, ext_rm))
     discovery = None
     if settings.discover and any(lo.above_noise for lo in left):
         say("a residual above the noise is left: looking for terms outside the catalogue")
@@ -532,7 +587,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         if discovery.accepted:
             extended, model_loo = discovery.fit.params, discovery.loo
             ext_rm = tuple(remeasure(r, config, extended) for r in runs)
-            left = tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, ext_rm))
+            left = tuple(leftover(n, r.series, rm, r.t0_s) for n, r, rm in zip(names, runs, ext_rm))
             notes.append("terms outside the catalogue: " + "; ".join(t.describe() for t in discovery.terms)
                          + f" (held-out gain {100 * discovery.gain:.1f} %, z = {discovery.z:.1f})")
         elif discovery.terms:
@@ -554,7 +609,8 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         candidates=r0.candidates, noise_objective=floor.objective, noise_objective_sd=floor.objective_sd,
         cause=causes[0].name if causes else None, ambiguous=rounds[-1].ambiguous, z_critical=r0.z_critical,
         extended=extended, extended_objective=model_loo.objective, leftovers=left,
-        baseline_leftovers=tuple(leftover(n, r.series, rm) for n, r, rm in zip(names, runs, floor.remeasured)),
+        baseline_leftovers=tuple(leftover(n, r.series, rm, r.t0_s)
+                                 for n, r, rm in zip(names, runs, floor.remeasured)),
         unexplained=any(lo.above_noise for lo in left), runs=tuple(runs),
         baseline_series=tuple(rm.clean if rm else None for rm in floor.remeasured),
         extended_series=tuple(rm.clean if rm else None for rm in ext_rm), chaos=chaos,

@@ -299,6 +299,39 @@ def test_a_lead_that_rests_on_a_run_no_candidate_predicts_is_disputed_by_the_bet
     assert decide([close, imb], settings, names).cause == "crank-imbalance"
 
 
+def test_a_tie_is_settled_by_the_round_after_it_only_when_held_out_runs_and_fit_agree():
+    """Seen at 60 s with a tilt and air drag hidden: the tilt and the imbalance tie; from the tilt the next round
+    names the drag (F_O 2.8e-7), from the imbalance phi-offset (8.4e-5), and the first pair predicts the held-out
+    runs better at z 10.8 (docs/diagnose.md)."""
+    from pipeline.diagnosis.diagnose import Round, settle_tie
+
+    settings, sd = DiagnoseSettings(), 1e-6
+
+    def cand(effect, f, level):
+        return replace(_candidate(effect, 10.0, 1.0, 0.1, f=f), held_out=_three_held_out(level))
+
+    def rnd(cause, *cands, ambiguous=()):
+        return Round((), 1.0, tuple(cands), cause, ambiguous, 3.4)
+
+    tied = rnd(None, cand("guide-tilt", 7e-5, 1.0), cand("crank-imbalance", 7.1e-5, 0.9),
+               ambiguous=("crank-imbalance", "guide-tilt"))
+    after_tilt = rnd("air-drag", cand("air-drag", 2.8e-7, 0.01))
+    after_imb = rnd("phi-offset", cand("phi-offset", 8.4e-5, 0.5))
+    winner, note = settle_tie(tied, {"crank-imbalance": after_imb, "guide-tilt": after_tilt}, sd, settings)
+    assert winner == "guide-tilt", note
+    assert "guide-tilt then air-drag" in note and "crank-imbalance then phi-offset" in note
+    # the better fit, but the held-out runs do not bear it out: the tie stands
+    worse_held_out = rnd("air-drag", cand("air-drag", 2.8e-7, 0.6))
+    assert settle_tie(tied, {"crank-imbalance": after_imb, "guide-tilt": worse_held_out}, sd, settings)[0] is None
+    # better on held-out runs, but the fits on all runs are alike (within tie_z noise standard deviations)
+    close_fit = rnd("air-drag", cand("air-drag", 8.4e-5 - 1.5 * sd, 0.01))
+    assert settle_tie(tied, {"crank-imbalance": after_imb, "guide-tilt": close_fit}, sd, settings)[0] is None
+    # the best branch named nothing after the tie: looking ahead has shown nothing new
+    nothing = rnd(None, cand("air-drag", 7e-5, 1.0))
+    after_imb_worse = rnd("phi-offset", cand("phi-offset", 9e-5, 1.5))
+    assert settle_tie(tied, {"crank-imbalance": after_imb_worse, "guide-tilt": nothing}, sd, settings)[0] is None
+
+
 def test_a_cause_needs_a_size_the_fit_determines():
     from pipeline.diagnosis.diagnose import decide
 
