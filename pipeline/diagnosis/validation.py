@@ -16,6 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
+from model.errors import RigError
 from model.params import Params
 from pipeline.data.runs import Run, simulate_on_grids
 from pipeline.data.signals import AngleSeries
@@ -25,7 +26,7 @@ from pipeline.fit.least_squares import integrated_autocorrelation
 from pipeline.fit.objective import point_residuals
 
 __all__ = ["HeldOut", "predict", "revolution_sums", "paired_z", "run_gains", "held_out_objective",
-           "LeaveOneOut", "leave_one_out", "cut_where_parted"]
+           "LeaveOneOut", "leave_one_out", "cut_where_parted", "MIN_REVOLUTIONS"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -136,10 +137,21 @@ def leave_one_out(runs: Sequence[Run], config: FitConfig, start: Params, iterati
     return LeaveOneOut(tuple(folds), tuple(held_out))
 
 
+MIN_REVOLUTIONS = 4
+"""The fewest crank revolutions a run's compared part may have (fewer: the paired test cannot use it)."""
+
+
 def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, limit_rad: float,
                      workers: int | None = None) -> tuple[list[Run], list[str]]:
     """Cut each run where the model (``params``) and the recording part for good (|phi residual| > limit_rad,
-    rad; a chaotic run), with a note for each run cut or kept whole though parted."""
+    rad; a chaotic run), with a note for each run cut or left out.
+
+    A run whose part before that holds fewer than MIN_REVOLUTIONS crank
+    revolutions is left out (kept whole, its unpredictable rest would
+    dominate every fit's F_O and no model could match it), unless that would
+    leave fewer than two runs: then it is kept whole, and the note says its
+    comparison is poor.
+    """
     out, notes = [], []
     for i, run in enumerate(runs):
         h = predict(run, i, config, params, workers)
@@ -148,19 +160,29 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
             continue
         r = np.abs(h.exp.phi_rad - h.sim.phi_rad)
         over = np.flatnonzero(r > limit_rad)
-        if over.size and over[0] < len(r) - 1:
-            j = int(over[0])
-            t_cut = float(h.exp.t_s[j])
-            if t_cut - run.t0_s < 2.0:
-                notes.append(f"{run.source}: the simulation parts from the recording after "
-                             f"{t_cut - run.t0_s:.2f} s; the run is kept whole, but its comparison is poor")
-                out.append(run)
-                continue
-            series = run.series.first_seconds(t_cut, source=run.source)
-            out.append(replace(run, series=series))
-            notes.append(f"{run.source}: the simulation and the recording part after {t_cut - run.t0_s:.1f} s "
+        if not (over.size and over[0] < len(r) - 1):
+            out.append(run)
+            continue
+        t_cut = float(h.exp.t_s[int(over[0])])
+        try:
+            part = run.series.first_seconds(t_cut, source=run.source)
+        except RigError:  # parted before the crank has moved a grid step
+            part = None
+        seconds = f"{t_cut - run.t0_s:.2f} s"
+        if part is not None and part.length_rad >= MIN_REVOLUTIONS * TWO_PI:
+            out.append(replace(run, series=part))
+            notes.append(f"{run.source}: the simulation and the recording part after {seconds} "
                          f"(|phi residual| > {limit_rad} rad): chaotic or not yet settled motion cannot be compared "
                          "point by point beyond that, so only that first part is used")
         else:
-            out.append(run)
-    return out, notes
+            out.append(None)
+            turns = 0.0 if part is None else part.length_rad / TWO_PI
+            notes.append(f"{run.source}: the simulation and the recording part after {seconds}, within "
+                         f"{turns:.1f} crank revolutions (fewer than {MIN_REVOLUTIONS}): "
+                         "chaotic or not yet settled motion that no model can follow point by point, so the run is "
+                         "left out")
+    if sum(r is not None for r in out) < 2:
+        notes = [n.replace("so the run is left out", "but it is kept whole, for too few runs would remain: its "
+                           "comparison is poor") for n in notes]
+        return [r if r is not None else runs[i] for i, r in enumerate(out)], notes
+    return [r for r in out if r is not None], notes

@@ -354,3 +354,30 @@ def test_an_undetermined_best_candidate_withholds_the_name_and_does_not_break_it
     b = _candidate("crank-imbalance", 52.0, 2.9e-4, 2.1e-5)
     same = decide([a, b], DiagnoseSettings(tie_z=1e9), ["a", "b", "c"])  # everything ties
     assert same.cause is None and set(same.ambiguous) == {"air-drag", "crank-imbalance"}
+
+
+def test_a_run_that_parts_from_the_model_is_cut_there_or_left_out_if_too_little_of_it_is_left():
+    """A run into the chaotic band parts from a model 0.01 % off in K_M after some seconds: it is cut there. A run
+    whose pendulum encoder slips by 0.7 rad after 0.1 s parts at once: left out, unless two runs would not
+    remain."""
+    from pipeline.diagnosis.validation import MIN_REVOLUTIONS, cut_where_parted
+
+    def run(u, seconds, slip_rad=0.0):
+        rec = simulate_recording(P, u, seconds, encoder=EncoderResolution(4096, 4096), hide_model=True)
+        rec = replace(rec, phi_rad=rec.phi_rad + np.where(rec.time_s > 0.1, slip_rad, 0.0), theta_counts=None,
+                      phi_counts=None)
+        return prepare_run(rec, CFG, source=f"{u} V")
+
+    periodic, chaotic, off = run(-6.5, 8.0), run(-9.6, 20.0), run(-8.0, 8.0, slip_rad=0.7)
+    model = P.replace(K_M=P.K_M * 1.0001)
+    runs, notes = cut_where_parted([periodic, chaotic, off], model, CFG, 0.5)
+    assert len(runs) == 2 and runs[0] is periodic, notes
+    cut = runs[1]
+    assert cut.series.t_s[-1] < chaotic.series.t_s[-1] - 5.0
+    assert cut.series.length_rad >= MIN_REVOLUTIONS * 2 * math.pi
+    assert any("-9.6 V" in n and "only that first part is used" in n for n in notes), notes
+    assert any("-8.0 V" in n and "left out" in n for n in notes), notes
+    # with only two runs, the one that parts at once is kept whole, and the note says so
+    runs, notes = cut_where_parted([periodic, off], model, CFG, 0.5)
+    assert [r is s for r, s in zip(runs, (periodic, off))] == [True, True]
+    assert any("kept whole" in n and "poor" in n for n in notes), notes
