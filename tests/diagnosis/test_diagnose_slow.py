@@ -123,12 +123,13 @@ def test_two_hidden_effects_are_both_named_and_the_search_stops(pair):
     assert not d.unexplained
 
 
-def test_a_tilt_with_air_drag_at_60_s_names_no_wrong_cause():
-    """The tilt and the drag of benchmarks/bench_diagnose.py at 60 s, the whole catalogue: whatever is named is hidden.
+def test_a_tilt_with_air_drag_at_60_s_names_both_and_no_wrong_cause():
+    """The tilt and the drag of benchmarks/bench_diagnose.py at 60 s, the whole catalogue: both named, nothing else.
 
     Seen with the benchmark's runs before the dispute rule (docs/diagnose.md): crank-imbalance named first
     (z 113.8, total held-out gain -4044 %), then phi-offset, then air-drag; the hidden tilt (z 106.9, -2597 %)
-    never. With it: crank-imbalance and guide-tilt ambiguous, nothing named.
+    never. With the dispute rule: crank-imbalance and guide-tilt ambiguous, nothing named. With the look-ahead
+    past the tie: guide-tilt then air drag (measured 2026-12-22, 13 min beside another slow test).
     """
     from pipeline.data.runs import prepare_run
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
@@ -141,6 +142,7 @@ def test_a_tilt_with_air_drag_at_60_s_names_no_wrong_cause():
     d = diagnose(runs, P, cfg, DiagnoseSettings(discover=False))
     named = [c.name for c in d.causes]
     print("named:", named, [[(c.effect, round(c.z, 1), round(c.gain, 2)) for c in r.candidates] for r in d.rounds])
-    assert set(named) <= {"guide-tilt", "air-drag"}, named
-    # a tie is an honest answer ("ambiguous"), as long as the hidden one is in it
-    assert named or "guide-tilt" in d.ambiguous or "air-drag" in d.ambiguous, (named, d.ambiguous)
+    assert set(named) == {"guide-tilt", "air-drag"}, (named, d.ambiguous, d.notes)
+    found = {c.name: c for c in d.causes}
+    assert found["guide-tilt"].magnitude == pytest.approx(0.005, rel=0.1)
+    assert found["air-drag"].magnitude == pytest.approx(1e-5, rel=0.1)
