@@ -365,9 +365,10 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     cover, and its extrapolation error, not the effect, then decides the
     total (docs/diagnose.md); so the best is the significant candidate of
     largest z. But where that best one's total held-out F_O is worse than the
-    model's, its lead rests on a run it does not predict, and a significant
-    candidate that fits all runs better than it (by more than tie_z standard
-    deviations of the noise's F_O) ties with it. ``cands``: best held-out gain
+    model's, or another candidate does better on the held-out runs in total,
+    a candidate significant against the noise that fits all runs better than
+    it (by more than tie_z standard deviations of the noise's F_O) ties with
+    it: the held-out runs and the fit disagree. ``cands``: best held-out gain
     first; ``names``: of the runs, for the notes.
     """
     z_crit = float(stats.norm.isf(settings.family_alpha / max(1, len(cands))))
@@ -380,13 +381,15 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
         best = max(significant, key=lambda c: c.z)
         ties = [other.effect for other in significant
                 if other is not best and paired_z(other.held_out, best.held_out)[0] < settings.tie_z]
-        # When the best one's total held-out F_O is worse than the model's, its lead rests on runs it does not
-        # predict (a left-out run it extrapolates to badly, where it parts from the recording): then a
-        # significant candidate that fits all runs better than it, by more than tie_z of the noise's F_O, ties
-        # with it (seen: crank-imbalance named over a hidden tilt, both 26-41 times worse than the model on one
-        # left-out run, the tilt the better fit; docs/diagnose.md)
-        disputed = [other.effect for other in significant
-                    if other is not best and other.effect not in ties and best.gain < 0
+        # The most consistent gain is not named against a candidate that fits all runs better (by more than
+        # tie_z of the noise's F_O) and also does better on the held-out runs in total, or when its own total is
+        # worse than the model's (its lead then rests on runs it does not predict): the held-out runs and the fit
+        # disagree. Seen: crank-imbalance named over a hidden tilt, both 26-41 times worse than the model on one
+        # left-out run, the tilt the better fit; motor-inductance (37 %, z 5.7) named over a hidden Stribeck
+        # peak (76 %, z 1.2) on four runs (docs/diagnose.md)
+        disputed = [other.effect for other in cands
+                    if other is not best and other.effect not in ties and other.fit_z > z_crit
+                    and (best.gain < 0 or other.gain > best.gain)
                     and best.fit.f - other.fit.f > settings.tie_z * _noise_sd(best)]
         head = effect_by_name(best.effect).param(effect_by_name(best.effect).headline)
         if ties or disputed:
@@ -397,11 +400,13 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
                          "is named")
         if disputed:
             worst = int(np.argmin(best.run_gains))
-            notes.append(f"{best.effect} is the more consistent on held-out runs (z = {best.z:.1f}) but its total "
-                         f"held-out F_O is worse than the model's ({names[worst]} predicted "
-                         f"{-100 * best.run_gains[worst]:.0f} % worse), and {' and '.join(disputed)} fit all runs "
-                         f"better (by more than {settings.tie_z:g} standard deviations of the noise's F_O): the "
-                         "held-out runs and the fit disagree, so no cause is named")
+            total = (f"its total held-out F_O is worse than the model's ({names[worst]} predicted "
+                     f"{-100 * best.run_gains[worst]:.0f} % worse)" if best.gain < 0 else
+                     f"its total held-out gain ({100 * best.gain:.0f} %) is below theirs")
+            notes.append(f"{best.effect} is the more consistent on held-out runs (z = {best.z:.1f}) but {total}, and "
+                         f"{' and '.join(disputed)} fit all runs better (by more than {settings.tie_z:g} standard "
+                         "deviations of the noise's F_O): the held-out runs and the fit disagree, so no cause is "
+                         "named")
         if ambiguous:
             pass  # no cause; the notes above say why
         elif not abs(best.magnitude) > z_crit * best.magnitude_se:

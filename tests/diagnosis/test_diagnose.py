@@ -299,6 +299,27 @@ def test_a_lead_that_rests_on_a_run_no_candidate_predicts_is_disputed_by_the_bet
     assert decide([close, imb], settings, names).cause == "crank-imbalance"
 
 
+def test_a_lead_is_disputed_by_a_candidate_better_in_total_held_out_and_in_the_fit_even_if_less_consistent():
+    """The case of rig demo --design on four runs: motor-inductance consistent (z 5.7, gain 37 %), the hidden
+    pivot-stribeck better in total (76 %) and in the fit, but inconsistent (z 1.2: two left-out runs worse)."""
+    from pipeline.diagnosis.diagnose import decide
+
+    settings, names = DiagnoseSettings(), ["-10.8 V", "-8 V", "-6.5 V", "designed"]
+    ind = _candidate("motor-inductance", 5.7, 0.03, 0.005, run_gains=(0.3, 0.4, 0.35, 0.4), gain=0.37, f=1e-4)
+    stribeck = _candidate("pivot-stribeck", 1.2, 3e-3, 1e-4, run_gains=(-0.2, 0.9, -0.1, 0.95), gain=0.76,
+                          f=1e-4 - 50e-6, fit_z=150.0)
+    d = decide([stribeck, ind], settings, names)
+    assert d.cause is None and set(d.ambiguous) == {"motor-inductance", "pivot-stribeck"}, d.notes
+    assert any("total held-out gain (37 %) is below theirs" in n for n in d.notes), d.notes
+    # better in the fit but not in total on held-out runs: the consistent one is named
+    assert decide([ind, replace(stribeck, gain=0.2)], settings, names).cause == "motor-inductance"
+    # better in total but not in the fit: named too
+    assert decide([replace(stribeck, fit=replace(stribeck.fit, f=1.1e-4)), ind], settings, names).cause == \
+        "motor-inductance"
+    # a rival the noise cannot tell from nothing on all runs does not dispute
+    assert decide([replace(stribeck, fit_z=2.0), ind], settings, names).cause == "motor-inductance"
+
+
 def test_a_tie_is_settled_by_the_round_after_it_only_when_held_out_runs_and_fit_agree():
     """Seen at 60 s with a tilt and air drag hidden: the tilt and the imbalance tie; from the tilt the next round
     names the drag (F_O 2.8e-7), from the imbalance phi-offset (8.4e-5), and the first pair predicts the held-out
