@@ -47,7 +47,7 @@ from pipeline.fit.config import FitConfig
 from pipeline.fit.space import EFFECT_PREFIX
 
 __all__ = ["FoundTerm", "TermSelection", "Discovery", "select_terms", "measured_twin", "start_with_terms", "discover",
-           "judge", "EFFECT"]
+           "judge", "withdraw_replaced", "EFFECT"]
 
 EFFECT = "found-terms"
 BLOCK_S = 0.1   # rows within this much time are taken as correlated (the derivative filter's reach), s
@@ -316,3 +316,45 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
     refit = tuple(FoundTerm(next(t for t in TERMS if t.key == k), _coef(full, k), _se(full, k)) for k in keys)
     return Discovery(sel, full, loo, refit, gain, z, gains, fit_z, z_crit, accepted, time.perf_counter() - t0,
                      verdict)
+
+
+def withdraw_replaced(runs: Sequence[Run], config: FitConfig, found: Discovery, causes: Sequence[str],
+                      base_loo: LeaveOneOut, noise_sd: float, *, alpha: float, iterations: int,
+                      fold_iterations: int, workers: int | None = None) -> tuple[tuple[str, ...], Discovery]:
+    """The named causes that accepted terms take the place of, and the terms refitted without them.
+
+    Stepwise selection in both directions: a cause named before the terms were
+    found may have been the nearest catalogue effect to a law outside the
+    catalogue (an imbalance for a ripple u sin(theta), whose terms then hold
+    sin(theta) and cos(theta) cancelling the imbalance). Each cause, the last
+    first, is refitted away with the terms; if the fit on all runs loses no
+    more than z_crit (``alpha`` over the causes) standard deviations of the
+    noise's F_O (``noise_sd``), the cause is withdrawn. The terms left
+    significant are then refitted and validated on held-out runs against
+    ``base_loo`` (the paper's model's). ``config``: the fit of ``found``'s
+    model, causes and terms. Returns the withdrawn causes and the discovery
+    (unchanged if none).
+    """
+    z_crit = float(stats.norm.isf(alpha / max(1, len(causes))))
+    fit, cfg, withdrawn = found.fit, config, []
+    for cause in reversed(causes):
+        cfg_without = cfg.without_effect(cause)
+        start = fit.params.replace(effects={k: dict(v) for k, v in fit.params.effects.items() if k != cause})
+        without = fit_model(runs, cfg_without, start, iterations, workers=workers)
+        if (without.f - fit.f) / noise_sd <= z_crit:
+            withdrawn.append(cause)
+            fit, cfg = without, cfg_without
+    if not withdrawn:
+        return (), found
+    keys = [ft.term.key for ft in found.terms]
+    kept = [k for k in keys if abs(_coef(fit, k)) > found.selection.z_critical * _se(fit, k)] or keys
+    if len(kept) < len(keys):
+        cfg = cfg.without_effect(EFFECT).with_effect(EFFECT, keys=kept)
+        start = fit.params.with_effect(EFFECT, **{k: (v if k in kept or k == "scale" else 0.0)
+                                                  for k, v in fit.params.effects[EFFECT].items()})
+        fit = fit_model(runs, cfg, start, iterations, workers=workers)
+    loo = leave_one_out(runs, cfg, fit.params, fold_iterations, workers=workers)
+    z, gain = paired_z(base_loo.held_out, loo.held_out)
+    terms = tuple(FoundTerm(next(t for t in TERMS if t.key == k), _coef(fit, k), _se(fit, k)) for k in kept)
+    return tuple(withdrawn), replace(found, fit=fit, loo=loo, terms=terms, z=z, gain=gain,
+                                     run_gains=run_gains(base_loo.held_out, loo.held_out))

@@ -104,6 +104,11 @@ class FitConfig:
                       and (keys is None or p.key in keys))
         return replace(self, fitted=self.fitted + extra)
 
+    def without_effect(self, effect: str) -> "FitConfig":
+        """The same fit with the parameters of ``effect`` no longer fitted."""
+        prefix = f"{EFFECT_PREFIX}{effect}."
+        return replace(self, fitted=tuple(p for p in self.fitted if not p.name.startswith(prefix)))
+
     def with_restart(self, **changes) -> "FitConfig":
         """The same fit with the restart settings of every stage changed (n_rounds=, seed=, ...)."""
         return replace(self, stages=tuple(replace(s, restart=replace(s.restart, **changes)) for s in self.stages))

@@ -6,11 +6,18 @@ Slow (``pytest -m slow``). The user's path: each run written as CSV
 a stated resolution (the step is found in the data), ``rig diagnose`` from
 the paper's values with the whole catalogue. The hidden effect is one whose
 answer the test knows only to check it.
+
+The magnitudes are three times the conservative detection threshold of
+docs/effects.md for this encoder (2000 counts after white noise; the smaller
+of the phi and omega_f thresholds, from ``docs/effect_sizes.json``; after a
+refit where the conservative one was not reached), one shape per effect: not
+chosen to pass.
 """
 from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from dataclasses import replace
 
 import numpy as np
@@ -21,6 +28,7 @@ from model.params import paper_params
 from model.voltage import VoltageProfile
 from pipeline.data.recording import EncoderResolution, export_csv
 from pipeline.data.simulation import simulate_recording
+from model.effects import effect_by_name
 from rig.cli import app
 
 pytestmark = pytest.mark.slow
@@ -34,6 +42,27 @@ PROFILES = {
     "levels": (VoltageProfile.steps((0.0, 6.0, 11.0), (-7.0, -10.0, -8.5)), 15.0),
     "chaotic": (VoltageProfile.step(-9.6), 15.0),
 }
+
+
+FACTOR = 3.0           # x the detection threshold ("a few times", docs/effects.md)
+SIZES = json.loads((Path(__file__).resolve().parents[2] / "docs" / "effect_sizes.json").read_text())
+
+
+def _cases():
+    seen, out = set(), []
+    for entry in SIZES["effects"].values():
+        name = entry["effect"]
+        if name in seen:
+            continue  # one shape per effect: the first listed (crank-imbalance at delta = 0, Stribeck at v_st = 1)
+        seen.add(name)
+        t = entry["thresholds"][str(COUNTS)]
+        threshold = t["conservative"]["either"] or t["after_refit"]["either"]
+        head = effect_by_name(name).headline
+        out.append((name, {head: float(f"{FACTOR * threshold:.2g}"), **entry["shape"]}))
+    return out
+
+
+CASES = _cases()
 
 
 def csv_runs(tmp_path, params, seed=0):
@@ -52,10 +81,10 @@ def csv_runs(tmp_path, params, seed=0):
     return paths
 
 
-def test_a_hidden_pendulum_offset_is_named_on_ramps_levels_and_a_chaotic_run_from_csv(tmp_path):
+def _imported(tmp_path, params):
     runner = CliRunner()
     h5 = []
-    for csv in csv_runs(tmp_path, paper_params().with_effect("phi-offset", delta_phi=0.02)):
+    for csv in csv_runs(tmp_path, params):
         out = csv.with_suffix(".h5")
         r = runner.invoke(app, ["import", str(csv), str(out)])
         assert r.exit_code == 0, r.output
@@ -65,7 +94,21 @@ def test_a_hidden_pendulum_offset_is_named_on_ramps_levels_and_a_chaotic_run_fro
     r = runner.invoke(app, ["diagnose", *map(str, h5), "--out", str(out)])
     print(r.output)
     assert r.exit_code == 0, r.output
-    rep = json.loads((out / "report.json").read_text())
-    assert rep["cause"] == "phi-offset", (rep["cause"], rep["ambiguous"])
-    assert rep["causes"][0]["params"]["delta_phi"] == pytest.approx(0.02, rel=0.1)
+    return json.loads((out / "report.json").read_text())
+
+
+@pytest.mark.parametrize("name, values", CASES, ids=[c[0] for c in CASES])
+def test_each_hidden_effect_is_named_on_ramps_levels_and_a_chaotic_run_from_csv(tmp_path, name, values):
+    rep = _imported(tmp_path, paper_params().with_effect(name, **values))
+    head = effect_by_name(name).headline
+    print(name, values, "->", rep["cause"], rep["ambiguous"], [(c["name"], c["magnitude"]) for c in rep["causes"]])
+    assert rep["cause"] == name, (rep["cause"], rep["ambiguous"])
+    assert [c["name"] for c in rep["causes"]] == [name], "a second cause named that is not there"
+    assert rep["causes"][0]["params"][head] == pytest.approx(values[head], rel=0.25)
+    assert rep["unexplained"] is False
+
+
+def test_no_hidden_effect_names_no_cause_on_ramps_levels_and_a_chaotic_run_from_csv(tmp_path):
+    rep = _imported(tmp_path, paper_params())
+    assert rep["cause"] is None and rep["causes"] == [], (rep["cause"], rep["causes"])
     assert rep["unexplained"] is False

@@ -205,6 +205,10 @@ OUTSIDE = {
     "motor saturating at 20 V": (lambda y, u: (P.K_M * (20.0 * math.tanh(u / 20.0) - u), 0.0), {"t_u3"}),
     "bent shaft 2e-3 N m sin(2 theta + 0.5)": (lambda y, u: (2e-3 * math.sin(2 * y[0] + 0.5), 0.0),
                                                {"t_sin2", "t_cos2"}),
+    # a gear whose mesh loads the motor once a turn in proportion to its current: 3e-3 N m at 10 V, a size of
+    # the bent shaft's; at one voltage it is a crank imbalance (pipeline/diagnosis/coverage.py), at three not
+    "current-dependent ripple 3e-4 N m/V u sin(theta)": (lambda y, u: (3e-4 * u * math.sin(y[0]), 0.0),
+                                                          {"t_u_sin1"}),
 }
 
 
