@@ -148,6 +148,9 @@ def summary_lines(d: Diagnosis) -> list[str]:
                 f" (none improves the held-out runs at z > {last.z_critical:.2f})"))
     elif d.ambiguous:
         lines.append(f"no single cause: {' and '.join(d.ambiguous)} explain the data equally well")
+    elif withdrawn := [r.cause for r in d.rounds if r.cause and r.cause not in {c.name for c in d.causes}]:
+        lines.append(f"no catalogue cause: {' and '.join(withdrawn)}, named first, withdrawn (the terms found below "
+                     "take its place)")
     else:
         lines.append(f"no unmodelled effect found (none improves the held-out runs at z > {d.z_critical:.2f})")
     disc = d.discovery

@@ -402,3 +402,19 @@ def test_a_run_that_parts_from_the_model_is_cut_there_or_left_out_if_too_little_
     runs, notes = cut_where_parted([periodic, off], model, CFG, 0.5)
     assert [r is s for r, s in zip(runs, (periodic, off))] == [True, True]
     assert any("kept whole" in n and "poor" in n for n in notes), notes
+
+
+def test_the_summary_says_a_first_cause_was_withdrawn_for_the_terms_found():
+    from types import SimpleNamespace
+
+    from pipeline.diagnosis.diagnose import Round
+    from pipeline.diagnosis.report import summary_lines
+
+    d = SimpleNamespace(baseline=SimpleNamespace(f=1e-4), baseline_objective=1e-3, candidates=(), cause=None,
+                        ambiguous=(), causes=(), z_critical=3.4, discovery=None, unexplained=False, notes=(),
+                        rounds=(Round((), 1e-3, (), "crank-imbalance", (), 3.4), Round(("crank-imbalance",), 1e-4,
+                                                                                      (), None, (), 3.5)))
+    lines = summary_lines(d)
+    assert any("crank-imbalance, named first, withdrawn" in line for line in lines), lines
+    d.rounds = (Round((), 1e-3, (), None, (), 3.4),)
+    assert any(line.startswith("no unmodelled effect found") for line in summary_lines(d))
