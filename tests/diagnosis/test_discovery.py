@@ -239,3 +239,49 @@ def test_the_diagnosis_finds_an_effect_outside_the_catalogue_as_terms(name, caps
     assert expected <= {t["key"] for t in report["discovered"]["terms"]}
     assert report["unexplained"] is False
     assert report["cause"] is None, "a catalogue effect named for a law outside the catalogue"
+
+
+def test_a_cause_the_found_terms_take_the_place_of_is_withdrawn_and_a_real_one_kept():
+    """A ripple 3e-4 N m/V u sin(theta), first named as a crank imbalance (the slow case of docs/diagnose.md): with
+    u sin(theta), sin(theta) and cos(theta) found, the imbalance is refitted away and withdrawn, and sin(theta) and
+    cos(theta) go with it. On a rig with a real imbalance and no ripple, the same imbalance stays."""
+    from pipeline.diagnosis.discovery import EFFECT, Discovery, TermSelection, start_with_terms, withdraw_replaced
+    from pipeline.diagnosis.fits import fit_model
+    from pipeline.diagnosis.validation import leave_one_out
+
+    terms = {t.key: t for t in TERMS}
+
+    def found(runs, imbalance, keys, ripple):
+        cfg = CFG.with_effect("crank-imbalance").with_effect(EFFECT, keys=keys)
+        start = start_with_terms(P.with_effect("crank-imbalance", m_e_e=imbalance, delta=0.0),
+                                 [FoundTerm(terms["t_u_sin1"], ripple, 0.0)])
+        fit = fit_model(runs, cfg, start, 25)
+        selected = tuple(FoundTerm(terms[k], 0.0, 1.0) for k in keys)
+        return cfg, Discovery(TermSelection(selected, 3.9, 1.0), fit, None, selected, 1.0, 10.0, (), 10.0, 3.1, True,
+                              0.0)
+
+    def noise_sd(runs):  # the noise's F_O standard deviation, as the diagnosis measures it
+        from pipeline.diagnosis.noise import noise_objective, remeasure
+
+        return noise_objective([remeasure(r, CFG, P) for r in runs], CFG)[1]
+
+    ripple = [prepare_run(scipy_recording(u, 6.0, lambda y, u: (3e-4 * u * math.sin(y[0]), 0.0)), CFG,
+                          source=f"{u} V") for u in U0]
+    base_loo = leave_one_out(ripple, CFG, P, 10)
+    cfg, disc = found(ripple, 7.25e-4, ["t_sin1", "t_cos1", "t_u_sin1"], 3e-4)
+    withdrawn, after = withdraw_replaced(ripple, cfg, disc, ["crank-imbalance"], base_loo, noise_sd(ripple),
+                                         alpha=1e-3, iterations=25, fold_iterations=10)
+    assert withdrawn == ("crank-imbalance",)
+    assert "crank-imbalance" not in after.fit.params.effects
+    kept = {t.term.key: t.coefficient for t in after.terms}
+    assert "t_u_sin1" in kept and kept["t_u_sin1"] == pytest.approx(3e-4, rel=0.05), kept
+    assert after.gain > 0.9 and after.loo is not None
+
+    g, e = 9.81, 7e-4
+    imbalanced = [prepare_run(scipy_recording(u, 6.0, lambda y, u: (-e * g * math.sin(y[0]), 0.0)), CFG,
+                              source=f"{u} V") for u in U0]
+    cfg, disc = found(imbalanced, 7e-4, ["t_u_sin1"], 1e-5)
+    withdrawn, after = withdraw_replaced(imbalanced, cfg, disc, ["crank-imbalance"],
+                                         leave_one_out(imbalanced, CFG, P, 10), noise_sd(imbalanced), alpha=1e-3,
+                                         iterations=25, fold_iterations=10)
+    assert withdrawn == () and after is disc
