@@ -553,7 +553,10 @@ def test_rig_replay_serves_a_simulation_without_counts(tmp_path):
         end = sim_rec.time_s[-1] - BASE.acquisition.lead_in_s
         result = acquire(cfg, VoltageProfile.step(-9.0), end, tmp_path / "again.h5")
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        # communicate, not wait: it drains the pipes, whose filling would block the process's exit
+        # (Python's subprocess docs); the bound only keeps a hang from stalling the suite
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -88,7 +88,10 @@ def test_rig_sim_device_command():
         with Supply(replace(cfg.supply, port=sup_line.split()[1])) as sup:
             assert sup.identity.startswith("PendulumRig,Supply-sim")
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        # communicate, not wait: it drains the pipes, whose filling would block the process's exit
+        # (Python's subprocess docs); the bound only keeps a hang from stalling the suite
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
     finally:
         if proc.poll() is None:
             proc.kill()
