@@ -176,3 +176,21 @@ def _sigint_handler_restored():
     previous = signal.getsignal(signal.SIGINT)
     yield
     signal.signal(signal.SIGINT, previous)
+
+
+def exit_after_ctrl_c(proc, bound_s: float = 60.0) -> str:
+    """Send Ctrl-C to a served rig (started with ``-X faulthandler``) and return its stderr once it has exited;
+    a process still running after ``bound_s`` fails the test with every thread's stack (SIGABRT makes the
+    fault handler print them). communicate, not wait: it drains the pipes, whose filling would block the exit."""
+    import signal
+    import subprocess
+
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=bound_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate(timeout=30)
+        pytest.fail(f"no exit within {bound_s:g} s of Ctrl-C; its stderr and threads:\n{err[-6000:]}")
+    assert proc.returncode == 0, err
+    return err

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import AnalyticPlant
+from conftest import AnalyticPlant, exit_after_ctrl_c
 
 from model.errors import RigError
 from model.integrate import simulate
@@ -60,7 +60,7 @@ def cfg_file(tmp_path, cfg) -> Path:
 
 
 def cli(*args, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "rig.cli", *map(str, args)], cwd=REPO, stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "rig.cli", *map(str, args)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
@@ -552,11 +552,7 @@ def test_rig_replay_serves_a_simulation_without_counts(tmp_path):
                       supply=replace(BASE.supply, port=sup_line.split()[1]))
         end = sim_rec.time_s[-1] - BASE.acquisition.lead_in_s
         result = acquire(cfg, VoltageProfile.step(-9.0), end, tmp_path / "again.h5")
-        proc.send_signal(signal.SIGINT)
-        # communicate, not wait: it drains the pipes, whose filling would block the process's exit
-        # (Python's subprocess docs); the bound only keeps a hang from stalling the suite
-        _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 0, err
+        exit_after_ctrl_c(proc)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -5,7 +5,6 @@ References: a direct, one-piece simulation of the same model with the same input
 """
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from rig.config import EncoderAxis, EncoderConfig, SupplyConfig, load_rig_config
 from rig.devices import EncoderDevice, Supply
 from rig.protocol import Frames
 from rig.simdevice import ModelPlant, SimRig
+from conftest import exit_after_ctrl_c
 
 REPO = Path(__file__).resolve().parents[2]
 AXIS = EncoderAxis(4000)
@@ -73,7 +73,7 @@ def test_streamed_angles_match_a_direct_simulation_to_the_encoder_resolution():
 
 
 def test_rig_sim_device_command():
-    cmd = [sys.executable, "-m", "rig.cli", "sim-device", "--speed", "1", "--config", str(REPO / "rig" / "rig.toml")]
+    cmd = [sys.executable, "-X", "faulthandler", "-m", "rig.cli", "sim-device", "--speed", "1", "--config", str(REPO / "rig" / "rig.toml")]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         enc_line, sup_line = proc.stdout.readline(), proc.stdout.readline()
@@ -87,11 +87,7 @@ def test_rig_sim_device_command():
             assert enc.read_chunk(timeout_s=0.5) is not None
         with Supply(replace(cfg.supply, port=sup_line.split()[1])) as sup:
             assert sup.identity.startswith("PendulumRig,Supply-sim")
-        proc.send_signal(signal.SIGINT)
-        # communicate, not wait: it drains the pipes, whose filling would block the process's exit
-        # (Python's subprocess docs); the bound only keeps a hang from stalling the suite
-        _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 0, err
+        exit_after_ctrl_c(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
