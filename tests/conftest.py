@@ -178,6 +178,15 @@ def _sigint_handler_restored():
     signal.signal(signal.SIGINT, previous)
 
 
+def ctrl_c_as_at_a_terminal() -> None:
+    """``preexec_fn`` of a served rig's process: SIGINT at its default, as a terminal delivers it. A test run
+    started in the background (``cmd &`` in a script, nohup) ignores SIGINT by POSIX rule, and an ignored
+    signal is inherited through exec: the rig would never see the test's Ctrl-C (seen in fresh-clone runs)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def exit_after_ctrl_c(proc, bound_s: float = 60.0) -> str:
     """Send Ctrl-C to a served rig (started with ``-X faulthandler``) and return its stderr once it has exited;
     a process still running after ``bound_s`` fails the test with every thread's stack (SIGABRT makes the

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import AnalyticPlant, exit_after_ctrl_c
+from conftest import AnalyticPlant, ctrl_c_as_at_a_terminal, exit_after_ctrl_c
 
 from model.errors import RigError
 from model.integrate import simulate
@@ -61,7 +61,7 @@ def cfg_file(tmp_path, cfg) -> Path:
 
 def cli(*args, **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "rig.cli", *map(str, args)], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=ctrl_c_as_at_a_terminal, **kw)
 
 
 def device_times(rec, sim) -> np.ndarray:

@@ -19,7 +19,7 @@ from rig.config import EncoderAxis, EncoderConfig, SupplyConfig, load_rig_config
 from rig.devices import EncoderDevice, Supply
 from rig.protocol import Frames
 from rig.simdevice import ModelPlant, SimRig
-from conftest import exit_after_ctrl_c
+from conftest import ctrl_c_as_at_a_terminal, exit_after_ctrl_c
 
 REPO = Path(__file__).resolve().parents[2]
 AXIS = EncoderAxis(4000)
@@ -74,7 +74,8 @@ def test_streamed_angles_match_a_direct_simulation_to_the_encoder_resolution():
 
 def test_rig_sim_device_command():
     cmd = [sys.executable, "-X", "faulthandler", "-m", "rig.cli", "sim-device", "--speed", "1", "--config", str(REPO / "rig" / "rig.toml")]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ctrl_c_as_at_a_terminal)
     try:
         enc_line, sup_line = proc.stdout.readline(), proc.stdout.readline()
         assert enc_line.startswith("encoder: /dev/") and sup_line.startswith("supply:  /dev/")
