@@ -20,8 +20,7 @@ from pipeline.data.noise import measure, recording_steps
 from pipeline.data.runs import Run, on_grid, prepare_run
 from pipeline.data.signals import AngleSeries
 from pipeline.data.simulation import simulate_recording
-from pipeline.diagnosis.noise import GROWTH
-from pipeline.diagnosis.noise import remeasure
+from pipeline.diagnosis.noise import GROWTH, predictable_seconds, remeasure
 from pipeline.fit.config import FitConfig
 
 __all__ = ["NoiseModel", "noise_model", "Prediction", "predict", "predictable_seconds", "PAPER_START", "GROWTH"]
@@ -92,7 +91,9 @@ def predict(params: Params, profile: VoltageProfile, duration_s: float, config: 
     except (RigError, ValueError):
         return None
     measured = on_grid(run, run.series, rec.time_s, th, ph, config)
-    horizon = predictable_seconds(params, profile, duration_s, config, run, noise)
+    # beyond the horizon a parameter change the size of its standard error no longer changes the run in
+    # proportion, so neither a separation nor a Fisher information computed along it would hold
+    horizon = predictable_seconds(run, config, params, run.series, noise.phi_step_rad)
     if horizon < duration_s:
         try:
             cut = run.series.first_seconds(horizon)
@@ -104,23 +105,3 @@ def predict(params: Params, profile: VoltageProfile, duration_s: float, config: 
         if cut.length_rad < 4 * math.pi:
             return None
     return Prediction(run, measured, noisy, horizon)
-
-
-def predictable_seconds(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, run: Run,
-                        noise: NoiseModel) -> float:
-    """How long (s) two simulations one encoder count apart in phi_0 stay within GROWTH counts of each other.
-
-    Beyond it the motion is sensitive to its start (chaos, or a near-bifurcation
-    transient): a parameter change the size of its standard error no longer
-    changes the run in proportion, so neither a separation nor a Fisher
-    information computed along it would hold. inf: the whole run.
-    """
-    count = noise.phi_step_rad or 1e-3
-    y0 = (PAPER_START[0], PAPER_START[1] + count, PAPER_START[2], PAPER_START[3])
-    try:
-        twin = simulate_recording(params, profile, duration_s, y0=y0, rate_hz=noise.rate_hz, hide_model=True)
-    except RigError:
-        return 0.0
-    tw = on_grid(run, run.series, twin.time_s, twin.theta_rad, twin.phi_rad, config)
-    apart = np.flatnonzero(np.abs(tw.phi_rad - run.series.phi_rad) > GROWTH * count)
-    return math.inf if apart.size == 0 else float(run.series.t_s[apart[0]] - run.t0_s)
