@@ -251,6 +251,19 @@ def _se(fit: Fit, key: str) -> float:
     return float(fit.se[fit.names.index(f"{EFFECT_PREFIX}{EFFECT}.{key}")])
 
 
+def _significant_terms(runs: Sequence[Run], cfg: FitConfig, fit: Fit, keys: Sequence[str], z_crit: float,
+                       iterations: int, workers: int | None) -> tuple[Fit, FitConfig, list[str]]:
+    """The found terms of ``fit`` (config ``cfg``) whose coefficient is more than ``z_crit`` standard errors
+    from zero, refitted alone if any fell out: (fit, its config, their keys); all of them if none is."""
+    kept = [k for k in keys if abs(_coef(fit, k)) > z_crit * _se(fit, k)]
+    if not kept or len(kept) == len(keys):
+        return fit, cfg, list(keys)
+    cfg = cfg.without_effect(EFFECT).with_effect(EFFECT, keys=kept)
+    start = fit.params.with_effect(EFFECT, **{k: (v if k in kept or k == "scale" else 0.0)
+                                              for k, v in fit.params.effects[EFFECT].items()})
+    return fit_model(runs, cfg, start, iterations, workers=workers), cfg, kept
+
+
 def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: LeaveOneOut, noise_sd: float, *,
              alpha: float, iterations: int, fold_iterations: int, references: Sequence[Params] = (),
              stage_s: float = 5.0, stage_iterations: int = 50, derivative_window_s: float = 0.04,
@@ -298,15 +311,10 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
                                 duration_s=stage_s), sel, cfg))
     best, sel, cfg = min(short, key=lambda fsc: fsc[0].f)
     full = fit_model(runs, cfg, best.params, iterations, workers=workers)
-    keys = [ft.term.key for ft in sel.terms]
     # a term the selection needed to stand in for what the refit had absorbed can be nothing once the
     # parameters are refitted with it: keep the terms significant in the ODE fit, and refit those
-    kept = [k for k in keys if abs(_coef(full, k)) > sel.z_critical * _se(full, k)]
-    if kept and len(kept) < len(keys):
-        cfg = config.with_effect(EFFECT, keys=kept)
-        start = full.params.with_effect(EFFECT, **{k: (v if k in kept or k == "scale" else 0.0)
-                                                   for k, v in full.params.effects[EFFECT].items()})
-        full, keys = fit_model(runs, cfg, start, iterations, workers=workers), kept
+    full, cfg, keys = _significant_terms(runs, cfg, full, [ft.term.key for ft in sel.terms], sel.z_critical,
+                                         iterations, workers)
     loo = leave_one_out(runs, cfg, full.params, fold_iterations, workers=workers)
     z, gain = paired_z(model_loo.held_out, loo.held_out)
     gains = run_gains(model_loo.held_out, loo.held_out)
@@ -346,13 +354,8 @@ def withdraw_replaced(runs: Sequence[Run], config: FitConfig, found: Discovery, 
             fit, cfg = without, cfg_without
     if not withdrawn:
         return (), found
-    keys = [ft.term.key for ft in found.terms]
-    kept = [k for k in keys if abs(_coef(fit, k)) > found.selection.z_critical * _se(fit, k)] or keys
-    if len(kept) < len(keys):
-        cfg = cfg.without_effect(EFFECT).with_effect(EFFECT, keys=kept)
-        start = fit.params.with_effect(EFFECT, **{k: (v if k in kept or k == "scale" else 0.0)
-                                                  for k, v in fit.params.effects[EFFECT].items()})
-        fit = fit_model(runs, cfg, start, iterations, workers=workers)
+    fit, cfg, kept = _significant_terms(runs, cfg, fit, [ft.term.key for ft in found.terms],
+                                        found.selection.z_critical, iterations, workers)
     loo = leave_one_out(runs, cfg, fit.params, fold_iterations, workers=workers)
     z, gain = paired_z(base_loo.held_out, loo.held_out)
     terms = tuple(FoundTerm(next(t for t in TERMS if t.key == k), _coef(fit, k), _se(fit, k)) for k in kept)
