@@ -112,6 +112,10 @@ def switch_off_time(profile: VoltageProfile) -> float | None:
     return float(profile.t_s[nonzero[-1] + 1])
 
 
+PROFILE_FROM_SAMPLES = "voltage_V samples"
+"""The start of ``Run.profile_rule`` for a profile read from the samples (:func:`profile_from_samples`)."""
+
+
 def profile_from_samples(time_s, voltage_V, rtol: float = 1e-9) -> VoltageProfile:
     """A piecewise-linear profile through the commanded-voltage samples, with as few knots as it takes.
 
@@ -221,7 +225,8 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
       recording's clock.
     - Initial state: ``meta.initial`` if present, else the first samples at
       rest: theta and phi of sample 0, both speeds 0 (all of the paper's runs
-      start from rest).
+      start from rest). A profile read from the samples of a run that starts
+      at rest has 0 V before its first sample (the drive starts with the run).
     - The filter of both the recording and its simulation starts settled at the
       initial crank speed (0 at rest), and the angle grid starts at the initial
       crank angle (theta_0 of Eq. 8).
@@ -240,7 +245,7 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
                          f"{off.max():.3g} V (at t = {t_check[int(off.argmax())]:.3f} s); the profile is used")
     else:
         profile = profile_from_samples(rec.time_s, rec.voltage_V)
-        rule = f"voltage_V samples ({len(profile.t_s)} knots)"
+        rule = f"{PROFILE_FROM_SAMPLES} ({len(profile.t_s)} knots)"
         if len(profile.t_s) > 1000:
             notes.append(f"the voltage changes at {len(profile.t_s)} samples: every one is a knot the "
                          "integrator stops at, which is slow; store the profile with the recording")
@@ -251,6 +256,11 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
     else:
         initial = (float(rec.theta_rad[0]), float(rec.phi_rad[0]), 0.0, 0.0)
         irule = "first sample, at rest"
+    if rule.startswith(PROFILE_FROM_SAMPLES) and initial[2] == 0.0 and profile.before_V != 0.0:
+        # A crank at rest was not driven before the first sample: the drive starts with the run, as after
+        # rig acquire's START (0 V before). Held at the first sample's voltage instead, the motor's current
+        # would start settled at it, which matters with an inductance (tau_e) in the model.
+        profile = replace(profile, before_V=0.0)
     if meta.status != "complete":
         notes.append(f"recording status is {meta.status!r}: the fit uses the {len(rec)} samples it has")
     gap = first_harmful_gap(rec)

@@ -61,3 +61,20 @@ def test_a_stall_in_the_first_second_is_refused_with_the_file_and_the_time(recor
     with pytest.raises(RigError, match=r"missing from t = 0\.5.*record it again") as err:
         prepare_run(rec, CFG, source="early.h5")
     assert err.value.path is not None and "early.h5" in str(err.value.path) and err.value.field == "time_s"
+
+
+def test_a_profile_read_from_the_samples_of_a_run_at_rest_starts_from_0_V():
+    """The drive starts with a run that starts at rest: with an armature time constant in the model, the
+    simulation of the imported run is the simulation of the recorded one (before: the current started settled at
+    the first sample's voltage, a torque impulse the rig never had)."""
+    from model.integrate import simulate
+    from model.voltage import VoltageProfile
+
+    params = paper_params().with_effect("motor-inductance", tau_e=0.02)
+    rec = simulate_recording(params, VoltageProfile.steps((0.0, 1.5), (-7.0, -10.0)), 3.0, rate_hz=1000.0)
+    stored = prepare_run(rec, CFG, source="stored")
+    read = prepare_run(replace(rec, meta=replace(rec.meta, voltage_profile="")), CFG, source="read")
+    assert read.profile_rule.startswith("voltage_V samples") and read.profile.before_V == 0.0
+    a, b = (simulate(**r.job(params, (0.0, 3.0), rtol=1e-9, atol=1e-9)) for r in (stored, read))
+    # the step at 1.5 s is a ramp over one sample interval in the one read from the samples
+    assert np.max(np.abs(a.phi - b.phi)) < 2 * np.pi / 4096
