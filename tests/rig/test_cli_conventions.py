@@ -1,6 +1,7 @@
 """The conventions of the command line: flags as flags, defaults in the help, exit codes listed, completion."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -58,6 +59,9 @@ def test_the_step_voltage_is_u0_everywhere_and_voltage_still_works(tmp_path):
 
 
 def test_shell_completion_is_offered():
+    # Typer takes the shell from the parent processes unless told not to; a test started without a shell above
+    # it (nohup, a CI runner) finds none, so the shell is named and detection is off
+    env = {**os.environ, "_TYPER_COMPLETE_TEST_DISABLE_SHELL_DETECTION": "1"}
     r = subprocess.run([sys.executable, "-m", "rig.cli", "--show-completion", "bash"], capture_output=True, text=True,
-                       timeout=60)
+                       timeout=60, env=env)
     assert r.returncode == 0 and "complete" in r.stdout and "rig" in r.stdout, r.stderr
