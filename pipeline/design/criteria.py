@@ -164,7 +164,7 @@ def paired_excess_z(left: np.ndarray, noise: np.ndarray, step_rad: float) -> flo
     difference at each grid point (phi and omega_f together) is summed over
     blocks of 1/BLOCKS_PER_TURN turn, and z is the total over its standard
     error, inflated by the blocks' integrated autocorrelation time
-    (``pipeline.diagnosis.validation.paired_z`` does the same over revolutions).
+    (``pipeline.diagnosis.validation.paired_z`` tests the logarithm of the losses, over revolutions).
     """
     half = left.size // 2
     d = (left ** 2 - 2 * left * noise)

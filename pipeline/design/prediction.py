@@ -20,7 +20,8 @@ from pipeline.data.noise import measure, recording_steps
 from pipeline.data.runs import Run, on_grid, prepare_run
 from pipeline.data.signals import AngleSeries
 from pipeline.data.simulation import simulate_recording
-from pipeline.diagnosis.noise import GROWTH, predictable_seconds, remeasure
+from pipeline.diagnosis.noise import remeasure
+from pipeline.diagnosis.validation import GROWTH, predictable_seconds
 from pipeline.fit.config import FitConfig
 
 __all__ = ["NoiseModel", "noise_model", "Prediction", "predict", "predictable_seconds", "PAPER_START", "GROWTH"]

@@ -56,7 +56,7 @@ from pipeline.data.runs import Run
 from pipeline.data.signals import AngleSeries
 from pipeline.diagnosis.coverage import coverage_notes
 from pipeline.diagnosis.discovery import EFFECT as FOUND_TERMS, Discovery, discover, withdraw_replaced
-from pipeline.diagnosis.fits import Fit, clip_values, fit_model
+from pipeline.diagnosis.fits import Fit, clip_values, command_timing_fit, fit_model
 from pipeline.diagnosis.motion import SignatureScore, measured_motion, signature_scores
 from pipeline.diagnosis.noise import Leftover, Remeasured, leftover, noise_objective, remeasure
 from pipeline.diagnosis.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
@@ -248,10 +248,10 @@ def refit_baseline(runs: Sequence[Run], start: Params, config: FitConfig, settin
     first = fit_model(runs, config, start.without_effects(), settings.stage_iterations, workers=workers,
                       duration_s=settings.stage_s)
     fit = fit_model(runs, config, first.params, settings.fit_iterations, workers=workers)
-    runs, notes = cut_where_parted(list(runs), fit.params, config, settings.parting_rad, workers)
-    if any("part after" in n for n in notes):
-        fit = fit_model(runs, config, fit.params, settings.fit_iterations, workers=workers)
-    return Baseline(fit, tuple(runs), tuple(notes))
+    cut, notes = cut_where_parted(list(runs), fit.params, config, settings.parting_rad, workers)
+    if notes:  # a run cut or left out
+        fit = fit_model(cut, config, fit.params, settings.fit_iterations, workers=workers)
+    return Baseline(fit, tuple(cut), tuple(notes))
 
 
 def measure_noise(runs: Sequence[Run], config: FitConfig, params: Params) -> NoiseFloor:
@@ -313,7 +313,7 @@ def leading_candidates(ranking: Ranking, screens: dict[str, Screen], settings: D
 
 def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScore, baseline: Fit, ranking: Ranking,
                        scan: Screen, base_loo: LeaveOneOut, noise_sd: float,
-                       settings: DiagnoseSettings) -> Candidate:
+                       settings: DiagnoseSettings, timing: Fit | None = None) -> Candidate:
     """Fit the baseline plus one effect from several starts, validate it by leave one out, and give the baseline
     the same chance.
 
@@ -323,7 +323,9 @@ def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScor
     window first, as the identification does: over the whole runs F_O has
     valleys where the baseline's parameters hold part of the effect, and a
     start from a baseline fitted without it lies in one of them (a tilt of the
-    guide taken up by r and I_O, say).
+    guide taken up by r and I_O, say). ``timing``: the baseline refitted with
+    the profiles read from the samples moved by half a sample interval
+    (``fits.command_timing_fit``), which the candidate must beat as well.
     """
     effect, workers = sc.effect, settings.workers
     starts = [baseline.params.with_effect(effect, **clip_values(effect, sc.values)),
@@ -342,7 +344,7 @@ def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScor
     # F_O has shallow local minima that a fit with one more parameter can step out of
     fair = fit_model(runs, config, _only_effects(full.params, [e for e in full.params.effects if e != effect]),
                      settings.fold_iterations, workers=workers)
-    fit_gain = min(baseline.f, fair.f) - full.f
+    fit_gain = min(baseline.f, fair.f, timing.f if timing is not None else math.inf) - full.f
     head = effect_by_name(effect).headline
     k_head = full.names.index(f"{EFFECT_PREFIX}{effect}.{head}")
     return Candidate(
@@ -487,12 +489,15 @@ def search_round(runs: Sequence[Run], start: Params, config: FitConfig, model: F
     with _timed(clock, f"{tag}screening"):
         screens = screen_all(runs, config, model.params, ranking, settings)
     leading = leading_candidates(ranking, screens, settings)
+    with _timed(clock, f"{tag}command timing"):
+        timing = command_timing_fit(runs, config, model.params, settings.fold_iterations, settings.workers)
+        timing = timing.fit if timing is not None else None
     cands = []
     for k, sc in enumerate(leading):
         say(f"{tag}candidate {k + 1}/{len(leading)}: {sc.effect}")
         with _timed(clock, f"{tag}candidate {sc.effect}"):
             cands.append(evaluate_candidate(runs, config, sc, model, ranking, screens[sc.effect], model_loo,
-                                            noise_sd, settings))
+                                            noise_sd, settings, timing))
     cands.sort(key=lambda c: -c.gain)
     decision = decide(cands, settings, names)
     rnd = Round(found, model_loo.objective, tuple(cands), decision.cause, decision.ambiguous, decision.z_critical)

@@ -20,7 +20,7 @@ from pipeline.data.noise import measure, recording_steps, white_noise_sigma
 from pipeline.data.runs import Run, on_grid
 from pipeline.data.signals import AngleSeries
 from pipeline.diagnosis.residuals import NoiseLevel
-from pipeline.diagnosis.validation import revolution_sums
+from pipeline.diagnosis.validation import predictable_seconds, revolution_sums
 from pipeline.fit.config import FitConfig
 from pipeline.fit.least_squares import integrated_autocorrelation
 from pipeline.fit.objective import point_residuals
@@ -63,10 +63,6 @@ class Remeasured:
     noise: NoiseLevel          # RMS of measured minus clean on the grid: the measurement's floor
     extra_noise_rad: tuple[float, float]  # white noise on theta, phi beyond the encoders' quantisation
     predictable_s: float = math.inf       # how long the model's own motion stays predictable (s from the start)
-
-
-GROWTH = 2.0
-"""How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
 
 
 def simulate_measured(run: Run, config: FitConfig, params: Params, seed: int = 0):
@@ -114,28 +110,6 @@ def remeasure(run: Run, config: FitConfig, params: Params, seed: int = 0) -> Rem
                        theta_step_rad=steps[0], phi_step_rad=steps[1])
     return Remeasured(clean, measured, noise, (float(extra[0]), float(extra[1])),
                       predictable_seconds(run, config, params, clean, steps[1]))
-
-
-def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float) -> float:
-    """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
-    (``count_rad``) away in phi stay within GROWTH counts of each other; inf: the whole run.
-
-    Beyond it the motion is sensitive to its start (chaos, or a transient near
-    a bifurcation): no model, right or wrong, can follow the recording point
-    by point, and a residual there says nothing about a missing effect.
-    """
-    from model.integrate import simulate
-
-    count = count_rad or 1e-3
-    y0 = list(run.y0(params))
-    y0[1] += count
-    end = float(clean.t_s[-1]) if len(clean) else run.end_s
-    twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
-    if not twin.success:
-        return 0.0
-    tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
-    apart = np.flatnonzero(np.abs(tw.phi_rad - clean.phi_rad) > GROWTH * count)
-    return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
 
 
 def _rms(x) -> float:

@@ -24,14 +24,16 @@ def _headline_grid(prm, anchors: Sequence[float]) -> list[float]:
 
     The anchors are the signature's suggestions and the catalogue's typical
     magnitude. A refitted baseline hides part of an effect, so a suggestion
-    tends to under-state it: the grid reaches ten times above an anchor (and
-    a third below); for a signed headline both signs are tried.
+    tends to under-state it, and a typical magnitude can lie below what the
+    runs can show at all (an inductance shows from tau_e of some 10 ms, its
+    typical value is 1 ms): the grid reaches thirty times above an anchor
+    (and a third below); for a signed headline both signs are tried.
     """
     vals = []
     for a in anchors:
         if prm.scale == "log":
             a = a if a > prm.lower else prm.default
-            vals += [a * f for f in (0.3, 1.0, 3.0, 10.0)]
+            vals += [a * f for f in (0.3, 1.0, 3.0, 10.0, 30.0)]
         else:
             a = a if a != 0 else prm.default
             vals += [a * f for f in (0.5, 1.0, 2.0, -1.0)]

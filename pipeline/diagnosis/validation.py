@@ -15,10 +15,12 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
+from scipy import stats
 
 from model.errors import RigError
 from model.params import Params
-from pipeline.data.runs import Run, simulate_on_grids
+from pipeline.data.noise import recording_steps
+from pipeline.data.runs import Run, on_grid, simulate_on_grids
 from pipeline.data.signals import AngleSeries
 from pipeline.diagnosis.fits import Fit, fit_model
 from pipeline.fit.config import FitConfig
@@ -26,7 +28,8 @@ from pipeline.fit.least_squares import integrated_autocorrelation
 from pipeline.fit.objective import point_residuals
 
 __all__ = ["HeldOut", "predict", "revolution_sums", "paired_z", "run_gains", "held_out_objective",
-           "LeaveOneOut", "leave_one_out", "cut_where_parted", "MIN_REVOLUTIONS"]
+           "LeaveOneOut", "leave_one_out", "cut_where_parted", "MIN_REVOLUTIONS",
+           "predictable_seconds", "GROWTH"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -64,11 +67,19 @@ def revolution_sums(point: np.ndarray, step_rad: float) -> np.ndarray:
 def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
     """z of the held-out improvement of b over a, and b's relative gain in held-out F_O.
 
-    In each held-out run, d_k = a's minus b's squared residual summed over
-    crank revolution k; the run's z is mean(d) over its standard error, the
-    error inflated by the integrated autocorrelation time of d; the runs'
-    z are combined by Stouffer's rule, so that one run with large residuals
-    does not drown the others.
+    In each held-out run, d_k = log(a_k / b_k), where a_k and b_k are the
+    models' squared residuals summed over crank revolution k: the test is
+    of the log loss differential (Diebold and Mariano's, on log losses).
+    Not of a_k - b_k: a model that is wrong drifts from the recording, its
+    residual grows from one revolution to the next, and the few largest
+    differences then make the scatter so large that a model better in every
+    revolution scores z ~ 2 (seen: 14 of 14 revolutions 4 to 300 times
+    lower, z = 2.2). The run's t is mean(d) over its standard error, the
+    error inflated by the integrated autocorrelation time tau of d, turned
+    into z through Student's t with n / tau - 1 degrees of freedom (a few
+    revolutions do not give a normal t); the runs' z are combined by
+    Stouffer's rule, so that one run with large residuals does not drown
+    the others.
     """
     fa = sum(h.integral for h in a)
     fb = sum(h.integral for h in b)
@@ -79,17 +90,29 @@ def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
             if math.isfinite(ha.integral) != math.isfinite(hb.integral):
                 return (-math.inf, -math.inf) if math.isfinite(ha.integral) else (math.inf, 1.0)
             continue
-        d = revolution_sums(ha.point_f, ha.exp.step_rad) - revolution_sums(hb.point_f, hb.exp.step_rad)
+        sa = revolution_sums(ha.point_f, ha.exp.step_rad)
+        sb = revolution_sums(hb.point_f, hb.exp.step_rad)
+        tiny = np.finfo(float).tiny
+        d = np.log(np.maximum(sa, tiny)) - np.log(np.maximum(sb, tiny))
         if len(d) < 4:
             continue
-        tau = integrated_autocorrelation(d)
-        sd = float(np.std(d, ddof=1))
-        if sd == 0.0:
-            continue
-        zs.append(float(d.mean()) / (sd * math.sqrt(tau / len(d))))
+        zs.append(_one_sided_z(d))
     if not zs:
         return 0.0, gain
     return float(sum(zs) / math.sqrt(len(zs))), gain
+
+
+def _one_sided_z(d: np.ndarray) -> float:
+    """The normal z with the one-sided p-value of mean(d) > 0: Student's t on the autocorrelated series d."""
+    mean, sd = float(d.mean()), float(np.std(d, ddof=1))
+    if sd == 0.0:
+        return 0.0 if mean == 0.0 else math.copysign(math.inf, mean)
+    tau = integrated_autocorrelation(d)
+    t = mean / (sd * math.sqrt(tau / len(d)))
+    dof = max(len(d) / tau - 1.0, 1.0)
+    logp = float(stats.t.logsf(abs(t), dof))   # through log p, so that a large t keeps its size where p underflows
+    z = float(stats.norm.isf(math.exp(logp))) if logp > -700.0 else math.sqrt(-2.0 * logp)
+    return math.copysign(z, t)
 
 
 def run_gains(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, ...]:
@@ -137,6 +160,32 @@ def leave_one_out(runs: Sequence[Run], config: FitConfig, start: Params, iterati
     return LeaveOneOut(tuple(folds), tuple(held_out))
 
 
+GROWTH = 2.0
+"""How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
+
+
+def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float) -> float:
+    """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
+    (``count_rad``) away in phi stay within GROWTH counts of each other; inf: the whole run.
+
+    Beyond it the motion is sensitive to its start (chaos, or a transient near
+    a bifurcation): no model, right or wrong, can follow the recording point
+    by point, and a residual there says nothing about a missing effect.
+    """
+    from model.integrate import simulate
+
+    count = count_rad or 1e-3
+    y0 = list(run.y0(params))
+    y0[1] += count
+    end = float(clean.t_s[-1]) if len(clean) else run.end_s
+    twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
+    if not twin.success:
+        return 0.0
+    tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
+    apart = np.flatnonzero(np.abs(tw.phi_rad - clean.phi_rad) > GROWTH * count)
+    return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
+
+
 MIN_REVOLUTIONS = 4
 """The fewest crank revolutions a run's compared part may have (fewer: the paired test cannot use it)."""
 
@@ -163,24 +212,34 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
         if not (over.size and over[0] < len(r) - 1):
             out.append(run)
             continue
-        t_cut = float(h.exp.t_s[int(over[0])])
+        # Where the model parts for good, its motion is sensitive to its start: the part worth comparing ends
+        # where a twin started one encoder count away has drifted GROWTH counts off (even the true model,
+        # started from the recorded state, is no closer), not where the divergence has reached limit_rad: the
+        # seconds of exponential growth before that would dominate every fit's F_O.
+        t_part = float(h.exp.t_s[int(over[0])])
+        (clean,) = simulate_on_grids([(run, params, run.series)], config, rtol=config.rtol, atol=config.atol,
+                                     workers=workers)
+        horizon = (math.inf if clean is None else
+                   run.t0_s + predictable_seconds(run, config, params, clean, recording_steps(run.recording)[1]))
+        t_cut = min(t_part, horizon)
         try:
             part = run.series.first_seconds(t_cut, source=run.source)
         except RigError:  # parted before the crank has moved a grid step
             part = None
-        seconds = f"{t_cut - run.t0_s:.2f} s"
+        why = (f"{run.source}: the simulation and the recording part after {t_part - run.t0_s:.2f} s "
+               f"(|phi residual| > {limit_rad} rad)")
+        if horizon < t_part:
+            why += (f", and the model's motion is predictable for {horizon - run.t0_s:.2f} s (a start one encoder "
+                    f"count away drifts {GROWTH:g} counts off by then)")
         if part is not None and part.length_rad >= MIN_REVOLUTIONS * TWO_PI:
             out.append(replace(run, series=part))
-            notes.append(f"{run.source}: the simulation and the recording part after {seconds} "
-                         f"(|phi residual| > {limit_rad} rad): chaotic or not yet settled motion cannot be compared "
-                         "point by point beyond that, so only that first part is used")
+            notes.append(f"{why}: chaotic or not yet settled motion cannot be compared point by point beyond that, "
+                         f"so only the first {t_cut - run.t0_s:.2f} s are used")
         else:
             out.append(None)
             turns = 0.0 if part is None else part.length_rad / TWO_PI
-            notes.append(f"{run.source}: the simulation and the recording part after {seconds}, within "
-                         f"{turns:.1f} crank revolutions (fewer than {MIN_REVOLUTIONS}): "
-                         "chaotic or not yet settled motion that no model can follow point by point, so the run is "
-                         "left out")
+            notes.append(f"{why}, within {turns:.1f} crank revolutions (fewer than {MIN_REVOLUTIONS}): chaotic or "
+                         "not yet settled motion that no model can follow point by point, so the run is left out")
     if sum(r is not None for r in out) < 2:
         notes = [n.replace("so the run is left out", "but it is kept whole, for too few runs would remain: its "
                            "comparison is poor") for n in notes]

@@ -377,27 +377,38 @@ def test_an_undetermined_best_candidate_withholds_the_name_and_does_not_break_it
     assert same.cause is None and set(same.ambiguous) == {"air-drag", "crank-imbalance"}
 
 
-def test_a_run_that_parts_from_the_model_is_cut_there_or_left_out_if_too_little_of_it_is_left():
-    """A run into the chaotic band parts from a model 0.01 % off in K_M after some seconds: it is cut there. A run
-    whose pendulum encoder slips by 0.7 rad after 0.1 s parts at once: left out, unless two runs would not
-    remain."""
-    from pipeline.diagnosis.validation import MIN_REVOLUTIONS, cut_where_parted
+def test_a_run_that_parts_from_the_model_is_cut_where_its_motion_stops_being_predictable_or_left_out():
+    """A run that settles at -6.5 V and then steps into the chaotic band parts from a model 0.01 % off in K_M
+    some seconds after the step: it is cut where a twin of the model's motion one encoder count away has drifted
+    GROWTH counts off, before the parting (the seconds of exponential growth are not compared). A run from rest
+    into the chaotic band is unpredictable within a few revolutions, and one whose pendulum encoder slips by
+    0.7 rad after 0.1 s parts at once: both left out, unless two runs would not remain."""
+    from model.voltage import VoltageProfile
+    from pipeline.data.noise import recording_steps
+    from pipeline.diagnosis.validation import MIN_REVOLUTIONS, cut_where_parted, predict, predictable_seconds
 
-    def run(u, seconds, slip_rad=0.0):
+    def run(u, seconds, slip_rad=0.0, name=None):
         rec = simulate_recording(P, u, seconds, encoder=EncoderResolution(4096, 4096), hide_model=True)
         rec = replace(rec, phi_rad=rec.phi_rad + np.where(rec.time_s > 0.1, slip_rad, 0.0), theta_counts=None,
                       phi_counts=None)
-        return prepare_run(rec, CFG, source=f"{u} V")
+        return prepare_run(rec, CFG, source=name or f"{u} V")
 
-    periodic, chaotic, off = run(-6.5, 8.0), run(-9.6, 20.0), run(-8.0, 8.0, slip_rad=0.7)
+    periodic, off = run(-6.5, 8.0), run(-8.0, 8.0, slip_rad=0.7)
+    late = run(VoltageProfile.steps((0.0, 6.0), (-6.5, -9.6)), 25.0, name="step to -9.6 V")
+    from_rest = run(-9.6, 20.0)
     model = P.replace(K_M=P.K_M * 1.0001)
-    runs, notes = cut_where_parted([periodic, chaotic, off], model, CFG, 0.5)
+    runs, notes = cut_where_parted([periodic, late, from_rest, off], model, CFG, 0.5)
     assert len(runs) == 2 and runs[0] is periodic, notes
     cut = runs[1]
-    assert cut.series.t_s[-1] < chaotic.series.t_s[-1] - 5.0
+    h = predict(late, 1, CFG, model)
+    t_part = float(h.exp.t_s[np.flatnonzero(np.abs(h.exp.phi_rad - h.sim.phi_rad) > 0.5)[0]])
+    horizon = predictable_seconds(late, CFG, model, h.sim, recording_steps(late.recording)[1])
+    assert 6.0 < horizon < t_part - 0.5, (horizon, t_part)
+    assert cut.series.t_s[-1] == pytest.approx(horizon, abs=0.01)
     assert cut.series.length_rad >= MIN_REVOLUTIONS * 2 * math.pi
-    assert any("-9.6 V" in n and "only that first part is used" in n for n in notes), notes
-    assert any("-8.0 V" in n and "left out" in n for n in notes), notes
+    assert any("step to -9.6 V" in n and "predictable for" in n and "only the first" in n for n in notes), notes
+    assert any(n.startswith("-9.6 V") and "left out" in n for n in notes), notes
+    assert any(n.startswith("-8.0 V") and "left out" in n for n in notes), notes
     # with only two runs, the one that parts at once is kept whole, and the note says so
     runs, notes = cut_where_parted([periodic, off], model, CFG, 0.5)
     assert [r is s for r, s in zip(runs, (periodic, off))] == [True, True]
@@ -418,3 +429,20 @@ def test_the_summary_says_a_first_cause_was_withdrawn_for_the_terms_found():
     assert any("crank-imbalance, named first, withdrawn" in line for line in lines), lines
     d.rounds = (Round((), 1e-3, (), None, (), 3.4),)
     assert any(line.startswith("no unmodelled effect found") for line in summary_lines(d))
+
+
+def test_the_command_timing_alternative_moves_a_profile_read_from_samples_by_half_a_sample():
+    """Steps at the samples, read back as ramps over the interval before: the fit with the profile half a sample
+    later is the better one; a run with its stored profile has no such alternative."""
+    from model.voltage import VoltageProfile
+    from pipeline.diagnosis.fits import command_timing_fit, fit_model
+
+    rec = simulate_recording(P, VoltageProfile.steps((0.0, 1.0, 2.0), (-7.0, -10.0, -8.0)), 3.0, rate_hz=500.0)
+    read = prepare_run(replace(rec, meta=replace(rec.meta, voltage_profile="")), CFG, source="read")
+    stored = prepare_run(rec, CFG, source="stored")
+    assert command_timing_fit([stored], CFG, P, 4) is None
+    as_read = fit_model([read], CFG, P, 4)
+    timing = command_timing_fit([read], CFG, P, 4)
+    (run,) = timing.runs
+    assert timing.shift_samples == 0.5 and timing.fit.f < 0.01 * as_read.f, (timing.fit.f, as_read.f)
+    assert run.profile.t_s[0] == 0.0 and run.profile.t_s[1:3] == pytest.approx((0.999, 1.001), abs=1e-9)
