@@ -86,6 +86,30 @@ def test_paired_z_sees_a_consistent_gain_and_not_noise():
     assert abs(np.mean(zs)) < 1.0 and np.std(zs) < 2.0  # a difference that is only noise: z ~ N(0, 1)
 
 
+def test_paired_z_sees_a_model_better_in_every_revolution_while_the_other_drifts_off():
+    """The model without an effect drifts from the recording, its residual growing a thousandfold over 14
+    revolutions; the candidate's stays near the noise, lower in every revolution. The few largest differences
+    must not set the scale (on raw differences this gave z ~ 2, docs/diagnose.md)."""
+    rng = np.random.default_rng(3)
+    exp = angle_series(np.arange(20_000) / 200.0, -np.arange(20_000) * 0.0046, np.zeros(20_000))
+    n_rev = int(exp.length_rad / (2 * np.pi))
+    per = len(exp) // n_rev
+    growth = np.repeat(np.geomspace(5e-8, 5e-5, n_rev), per)
+    grid = len(exp)
+    base = np.abs(rng.normal(1.0, 0.3, grid)) * np.resize(growth, grid)
+    better = np.abs(rng.normal(1.0, 0.3, grid)) * np.resize(np.repeat(np.geomspace(1e-8, 2e-7, n_rev), per), grid)
+
+    def held(point):
+        return HeldOut(0, exp, exp, float(point.sum()), exp.length_rad, point)
+
+    assert n_rev >= 12
+    z, gain = paired_z([held(base)], [held(better)])
+    assert z > 3.5 and gain > 0.99, z   # above z_crit for four candidates; the raw differences gave 1.8
+    # and a model no better than the other, drifting alike: no significance
+    alike = np.abs(rng.normal(1.0, 0.3, grid)) * np.resize(growth, grid)
+    assert abs(paired_z([held(base)], [held(alike)])[0]) < 3.0
+
+
 def test_the_noise_floor_is_what_quantisation_does_to_the_model():
     recs = hidden_runs(P, 6.0, noise_rad=0.0)
     run = prepare_run(recs[1], CFG, source="-8V")
