@@ -177,12 +177,15 @@ def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: Angl
     count = count_rad or 1e-3
     y0 = list(run.y0(params))
     y0[1] += count
-    end = float(clean.t_s[-1]) if len(clean) else run.end_s
+    # the grid's times where the simulation reached it (a slower model reaches fewer crank angles: NaN beyond)
+    reached = np.concatenate([clean.t_s[np.isfinite(clean.t_s)], run.series.t_s[np.isfinite(run.series.t_s)]])
+    end = float(reached.max()) if reached.size else run.end_s
     twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
     if not twin.success:
         return 0.0
     tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
-    apart = np.flatnonzero(np.abs(tw.phi_rad - clean.phi_rad) > GROWTH * count)
+    n = min(clean.n_reached, tw.n_reached)
+    apart = np.flatnonzero(np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) > GROWTH * count)
     return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
 
 

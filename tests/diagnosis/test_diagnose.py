@@ -470,3 +470,13 @@ def test_the_command_timing_alternative_moves_a_profile_read_from_samples_by_hal
     (run,) = timing.runs
     assert timing.shift_samples == 0.5 and timing.fit.f < 0.01 * as_read.f, (timing.fit.f, as_read.f)
     assert run.profile.t_s[0] == 0.0 and run.profile.t_s[1:3] == pytest.approx((0.999, 1.001), abs=1e-9)
+
+
+def test_the_noise_floor_of_a_model_slower_than_the_recording_does_not_fail():
+    """A model whose crank turns slower reaches fewer of the recording's crank angles (NaN times beyond): its
+    predictability horizon is still found (it raised on the NaN end time, seen on a 60 s run cut at its horizon)."""
+    rec = simulate_recording(P, -8.0, 3.0, encoder=EncoderResolution(4096, 4096))
+    run = prepare_run(rec, CFG, source="-8 V")
+    rm = remeasure(run, CFG, P.replace(K_M=P.K_M * 0.8))
+    assert rm is not None and not np.isfinite(rm.clean.t_s[-1])
+    assert rm.predictable_s > 0.0
