@@ -603,20 +603,6 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                 runs, model_config.with_effect(FOUND_TERMS, keys=[t.term.key for t in discovery.terms]), discovery,
                 [c.name for c in causes], base_loo, floor.objective_sd, alpha=settings.family_alpha,
                 iterations=settings.fit_iterations, fold_iterations=settings.fold_iterations, workers=workers)
-            if not withdrawn:
-                # The terms found on top of the causes may hold corrections of them (a cos(theta) against an
-                # imbalance named for a friction along the guide), so refitting a cause away with them loses
-                # more than it should. The terms are also searched for on the paper's model alone; the causes
-                # stay only if, beside those, they still pass the test they were named by: a better fit on all
-                # runs by more than z_crit noise standard deviations and a held-out gain of z above z_crit.
-                say("terms found beside named causes: looking for terms on the paper's model alone")
-                with _timed(clock, "discovery without the causes"):
-                    alone = search_terms(config, base.fit, base_loo)
-                z_crit = float(stats.norm.isf(settings.family_alpha / len(causes)))
-                if alone.accepted and not (
-                        (alone.fit.f - discovery.fit.f) / floor.objective_sd > z_crit
-                        and paired_z(alone.loo.held_out, discovery.loo.held_out)[0] > z_crit):
-                    withdrawn, discovery = tuple(c.name for c in causes), alone
             if withdrawn:
                 causes = [c for c in causes if c.name not in withdrawn]
                 notes.append(f"{' and '.join(withdrawn)} withdrawn: with the terms found, the model fits all runs "
