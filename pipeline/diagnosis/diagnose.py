@@ -313,7 +313,7 @@ def leading_candidates(ranking: Ranking, screens: dict[str, Screen], settings: D
 
 def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScore, baseline: Fit, ranking: Ranking,
                        scan: Screen, base_loo: LeaveOneOut, noise_sd: float,
-                       settings: DiagnoseSettings, timing: Fit | None = None) -> Candidate:
+                       settings: DiagnoseSettings, timing_f: float = math.inf) -> Candidate:
     """Fit the baseline plus one effect from several starts, validate it by leave one out, and give the baseline
     the same chance.
 
@@ -323,9 +323,9 @@ def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScor
     window first, as the identification does: over the whole runs F_O has
     valleys where the baseline's parameters hold part of the effect, and a
     start from a baseline fitted without it lies in one of them (a tilt of the
-    guide taken up by r and I_O, say). ``timing``: the baseline refitted with
-    the profiles read from the samples moved by half a sample interval
-    (``fits.command_timing_fit``), which the candidate must beat as well.
+    guide taken up by r and I_O, say). ``timing_f``: F_O of the baseline
+    refitted with the profiles read from the samples moved by half a sample
+    interval (``fits.command_timing_fit``), which the candidate must beat as well.
     """
     effect, workers = sc.effect, settings.workers
     starts = [baseline.params.with_effect(effect, **clip_values(effect, sc.values)),
@@ -344,7 +344,7 @@ def evaluate_candidate(runs: Sequence[Run], config: FitConfig, sc: SignatureScor
     # F_O has shallow local minima that a fit with one more parameter can step out of
     fair = fit_model(runs, config, _only_effects(full.params, [e for e in full.params.effects if e != effect]),
                      settings.fold_iterations, workers=workers)
-    fit_gain = min(baseline.f, fair.f, timing.f if timing is not None else math.inf) - full.f
+    fit_gain = min(baseline.f, fair.f, timing_f) - full.f
     head = effect_by_name(effect).headline
     k_head = full.names.index(f"{EFFECT_PREFIX}{effect}.{head}")
     return Candidate(
@@ -491,13 +491,13 @@ def search_round(runs: Sequence[Run], start: Params, config: FitConfig, model: F
     leading = leading_candidates(ranking, screens, settings)
     with _timed(clock, f"{tag}command timing"):
         timing = command_timing_fit(runs, config, model.params, settings.fold_iterations, settings.workers)
-        timing = timing.fit if timing is not None else None
+    timing_f = timing.fit.f if timing is not None else math.inf
     cands = []
     for k, sc in enumerate(leading):
         say(f"{tag}candidate {k + 1}/{len(leading)}: {sc.effect}")
         with _timed(clock, f"{tag}candidate {sc.effect}"):
             cands.append(evaluate_candidate(runs, config, sc, model, ranking, screens[sc.effect], model_loo,
-                                            noise_sd, settings, timing))
+                                            noise_sd, settings, timing_f))
     cands.sort(key=lambda c: -c.gain)
     decision = decide(cands, settings, names)
     rnd = Round(found, model_loo.objective, tuple(cands), decision.cause, decision.ambiguous, decision.z_critical)
@@ -585,19 +585,15 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
     discovery = None
     if settings.discover and any(lo.above_noise for lo in left):
         say("a residual above the noise is left: looking for terms outside the catalogue")
-
-        def search_terms(cfg, fit, loo, tied=()):
-            return discover(runs, cfg, fit, loo, floor.objective_sd, alpha=settings.family_alpha,
-                            iterations=settings.fit_iterations, fold_iterations=settings.fold_iterations,
-                            references=references, stage_s=settings.stage_s,
-                            stage_iterations=settings.stage_iterations,
-                            derivative_window_s=settings.derivative_window_s, decimate=settings.decimate,
-                            workers=workers, tie_z=settings.tie_z, tied=tied)
-
         with _timed(clock, "discovery"):
-            discovery = search_terms(model_config, model, model_loo,
-                                     [(c.effect, c.held_out) for c in rounds[-1].candidates
-                                      if c.effect in rounds[-1].ambiguous])
+            discovery = discover(runs, model_config, model, model_loo, floor.objective_sd,
+                                 alpha=settings.family_alpha, iterations=settings.fit_iterations,
+                                 fold_iterations=settings.fold_iterations, references=references,
+                                 stage_s=settings.stage_s, stage_iterations=settings.stage_iterations,
+                                 derivative_window_s=settings.derivative_window_s, decimate=settings.decimate,
+                                 workers=workers, tie_z=settings.tie_z,
+                                 tied=[(c.effect, c.held_out) for c in rounds[-1].candidates
+                                       if c.effect in rounds[-1].ambiguous])
         if discovery.accepted and causes:
             withdrawn, discovery = withdraw_replaced(
                 runs, model_config.with_effect(FOUND_TERMS, keys=[t.term.key for t in discovery.terms]), discovery,

@@ -177,9 +177,8 @@ def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: Angl
     count = count_rad or 1e-3
     y0 = list(run.y0(params))
     y0[1] += count
-    # the grid's times where the simulation reached it (a slower model reaches fewer crank angles: NaN beyond)
-    reached = np.concatenate([clean.t_s[np.isfinite(clean.t_s)], run.series.t_s[np.isfinite(run.series.t_s)]])
-    end = float(reached.max()) if reached.size else run.end_s
+    # where the simulation reached the grid (a slower model reaches fewer crank angles: NaN times beyond)
+    end = float(clean.t_s[clean.n_reached - 1]) if clean.n_reached else run.end_s
     twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
     if not twin.success:
         return 0.0
