@@ -34,7 +34,7 @@ import threading
 import time
 import tty
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -104,6 +104,7 @@ class SimStats:
     frames_paused: int = 0
     frames_overflowed: int = 0  # the host did not read: transmit buffer full
     garbage_bytes: int = 0
+    bad_seqs: list[int] = field(default_factory=list)  # sequence numbers dropped or corrupted, in order
     disconnected: bool = False
     supply_tripped: bool = False
 
@@ -493,6 +494,7 @@ class SimRig:
         self.stats.frames_dropped += int(dropped.sum())
         self.stats.frames_corrupted += int(corrupt.sum())
         self.stats.frames_sent += int((sent & ~corrupt).sum())
+        self.stats.bad_seqs.extend(int(q) for q in k[dropped | corrupt])
         crc_xor = np.where(corrupt, self._rng.integers(1, 2**32, len(k), dtype=np.uint32), 0).astype(np.uint32)
         wire = encode_samples(seq, ticks, theta_counts, phi_counts, crc_xor=crc_xor)
         if not garbage.any():

@@ -280,9 +280,10 @@ def test_garbage_and_corrupted_frames_lose_only_the_bad_frames_and_are_counted(t
     assert s.frames_corrupted > 20 and s.frames_dropped > 10 and s.garbage_bytes > 300
     assert st.frames == len(rec) == s.frames_sent
     assert st.crc_failures == s.frames_corrupted
-    assert st.lost_frames == s.frames_corrupted + s.frames_dropped
-    assert result.counts.garbage_bytes == s.garbage_bytes
     seq = np.round(rec.time_s * RATE).astype(int)
+    # a bad frame after the last good one leaves no gap the host could see
+    assert st.lost_frames == np.count_nonzero(np.array(s.bad_seqs) < seq[-1])
+    assert result.counts.garbage_bytes == s.garbage_bytes
     assert st.gaps == np.count_nonzero(np.diff(seq) > 1) and seq[-1] + 1 == len(rec) + st.lost_frames
     # no bad frame got in: every sample is the plant's motion (no voltage: closed form)
     t_dev = device_times(rec, sim)
