@@ -258,6 +258,7 @@ def _page(truth, recordings, fit, report, clock, duration_s, speed, rounds) -> s
                            "fitted magnitude"]),
         _img("diagnosis/models.png", "the paper's model and the extended model against the data"),
         _img("diagnosis/leftovers.png", "what each model leaves, against the noise"),
+        _img("diagnosis/profiles.png", "each cause's fit against the profile of F_O over its magnitude"),
         f"<p>Held-out F_O: {report['baseline_objective']:.4g} for the paper's model, "
         f"{report['extended_objective']:.4g} for the extended model ({abs(report['gain_percent']):.1f} % "
         f"{'lower' if report['gain_percent'] >= 0 else 'higher'}). "

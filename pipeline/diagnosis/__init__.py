@@ -16,12 +16,13 @@ _WHERE = {
     "fits": ("Fit", "fit_model", "CommandTiming", "command_timing_fit"),
     "noise": ("Remeasured", "remeasure", "noise_objective", "Leftover", "leftover"),
     "screen": ("Screen",),
+    "profile": ("MagnitudeProfile", "magnitude_profile"),
     "coverage": ("coverage_notes", "voltage_span_V"),
     "validation": ("HeldOut", "predict", "paired_z", "run_gains", "held_out_objective", "LeaveOneOut",
                    "leave_one_out", "cut_where_parted", "predictable_seconds"),
     "residuals": ("RunResiduals", "NoiseLevel", "run_residuals", "noise_level"),
     "plots": ("plot_residuals", "plot_signatures", "plot_harmonics", "plot_candidates", "plot_models",
-              "plot_leftovers"),
+              "plot_leftovers", "plot_profiles"),
 }
 
 __all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE)

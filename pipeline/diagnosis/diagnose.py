@@ -34,7 +34,8 @@ scatter of the held-out gain between revolutions, a family-wise error rate
 The steps live in their own modules: ``motion`` (measured motion and the
 signature ranking), ``fits`` (the least-squares fits), ``noise`` (the noise
 floor and what is left above it), ``screen`` (the scan of each candidate's
-magnitude), ``validation`` (held-out predictions and leave one out) and
+magnitude), ``profile`` (F_O over a named cause's magnitude), ``validation``
+(held-out predictions and leave one out) and
 ``report``. This module holds the settings, the results and the order of the
 steps.
 """
@@ -58,6 +59,7 @@ from pipeline.diagnosis.coverage import coverage_notes
 from pipeline.diagnosis.discovery import EFFECT as FOUND_TERMS, Discovery, discover, withdraw_replaced
 from pipeline.diagnosis.fits import Fit, clip_values, command_timing_fit, fit_model
 from pipeline.diagnosis.motion import SignatureScore, measured_motion, signature_scores
+from pipeline.diagnosis.profile import MagnitudeProfile, magnitude_profile
 from pipeline.diagnosis.noise import Leftover, Remeasured, leftover, noise_objective, remeasure
 from pipeline.diagnosis.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
 from pipeline.diagnosis.screen import Screen, screen
@@ -132,6 +134,7 @@ class Cause:
     params: dict              # the effect's parameters, SI
     gain_percent: float       # held-out F_O: 100 (before - after) / before, %
     z: float                  # the significance of that gain (revolution by revolution)
+    profile: MagnitudeProfile | None = None  # F_O over its magnitude: did the fit reach its own minimum?
 
 
 @dataclass(frozen=True, eq=False)
@@ -449,12 +452,27 @@ def settle_tie(tied: Round, ahead: dict[str, Round], noise_sd: float, settings: 
     a cause and its model beats every other branch's on both counts the
     decision uses: held-out runs (paired z above tie_z) and the fit on all
     runs (F_O lower by more than tie_z standard deviations of the noise's
-    F_O). Otherwise the tie stands.
+    F_O). Or, where one branch named nothing more and every other branch
+    named it next, it alone is named unless a pair with it beats it on
+    either count: the others then need it, and it does not need them (seen:
+    an imbalance hidden, tied with a tilt; from the tilt the next round names
+    the imbalance, and the pair fits no better). Otherwise the tie stands.
     """
     ends = {}
     for name, nxt in ahead.items():
         last = nxt.candidate(nxt.cause) if nxt.cause else tied.candidate(name)
         ends[name] = (last, f"{name} then {nxt.cause}" if nxt.cause else f"{name} alone")
+    for name, nxt in ahead.items():
+        others = [k for k in ahead if k != name]
+        if nxt.cause is None and others and all(ahead[k].cause == name for k in others):
+            alone = ends[name][0]
+            zs = {k: paired_z(alone.held_out, ends[k][0].held_out)[0] for k in others}
+            pairs = ", ".join(f"{ends[k][1]} (held-out z = {zs[k]:.1f}, F_O {ends[k][0].fit.f:.3g})" for k in others)
+            if all(zs[k] <= settings.tie_z and alone.fit.f - ends[k][0].fit.f <= settings.tie_z * noise_sd
+                   for k in others):
+                return name, (f"{' and '.join(tied.ambiguous)} tie; one round ahead from each, {name} alone "
+                              f"(F_O {alone.fit.f:.3g}) explains the runs as well as {pairs}, which need it: "
+                              f"{name} named")
     best = min(ends, key=lambda k: ends[k][0].fit.f)
     b, label = ends[best]
     others = [k for k in ends if k != best]
@@ -570,8 +588,14 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
             break
         chosen = rnd.candidate(rnd.cause)
         before = model_loo.objective
+        say(f"{tag}{chosen.effect}: the profile of F_O over its magnitude")
+        with _timed(clock, f"{tag}profile {chosen.effect}"):
+            prof = magnitude_profile(runs, model_config, chosen.fit, chosen.effect, floor.objective_sd,
+                                     settings.fold_iterations, settings.tie_z, workers)
+        if not prof.at_minimum:
+            notes.append(f"{tag}{prof.describe()}")
         causes.append(Cause(chosen.effect, chosen.magnitude, chosen.magnitude_se, chosen.values,
-                            100.0 * (before - chosen.objective) / before if before > 0 else 0.0, chosen.z))
+                            100.0 * (before - chosen.objective) / before if before > 0 else 0.0, chosen.z, prof))
         say(f"{tag}named {chosen.effect}; the next round starts from the model with it")
         model, model_loo = chosen.fit, LeaveOneOut(chosen.folds, chosen.held_out)
         model_config, found = model_config.with_effect(chosen.effect), found + (chosen.effect,)

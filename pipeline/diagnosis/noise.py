@@ -34,8 +34,11 @@ def noise_objective(remeasured: Sequence, config: FitConfig) -> tuple[float, flo
 
     The noise is a model's simulation re-measured minus clean (:func:`remeasure`);
     the standard deviation of its F_O comes from its scatter between crank
-    revolutions (autocorrelation taken into account). A fit that lowers F_O by
-    less than a few of these has found nothing the noise could not give.
+    revolutions (autocorrelation taken into account); a run shorter than four
+    revolutions is cut into eight equal pieces instead (a scatter of fewer
+    blocks is no estimate, and none would claim the noise's F_O exact). A fit
+    that lowers F_O by less than a few of these has found nothing the noise
+    could not give.
     """
     total, var, length = 0.0, 0.0, 0.0
     for rm in remeasured:
@@ -44,6 +47,8 @@ def noise_objective(remeasured: Sequence, config: FitConfig) -> tuple[float, flo
         a, b = rm.measured, rm.clean
         point = point_residuals(a, b, config.w_phi, config.w_omega)
         blocks = revolution_sums(point, a.step_rad)
+        if len(blocks) < 4 and len(point) >= 64:
+            blocks = np.array([p.sum() for p in np.array_split(point, 8)])
         total += float(np.sum(point))
         length += a.length_rad
         if len(blocks) >= 4:

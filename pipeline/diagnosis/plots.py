@@ -7,7 +7,8 @@
 - :func:`plot_candidates`: each candidate's signature share, held-out gain and z;
 - :func:`plot_models`: the data, the paper's model and the extended model over
   the last revolutions of each run, with both residuals;
-- :func:`plot_leftovers`: what each model still gets wrong against the noise.
+- :func:`plot_leftovers`: what each model still gets wrong against the noise;
+- :func:`plot_profiles`: F_O over each named cause's magnitude, the fit at its bottom.
 
 Every function lays out several panels, takes ``fig=`` (an empty Figure or
 SubFigure to draw into; without it, a Figure of its own: object API, Agg
@@ -26,7 +27,7 @@ from matplotlib.figure import FigureBase
 from pipeline.data.figures import figure_for
 
 __all__ = ["plot_residuals", "plot_signatures", "plot_harmonics", "plot_candidates", "plot_models",
-           "plot_leftovers"]
+           "plot_leftovers", "plot_profiles"]
 
 TWO_PI = 2.0 * math.pi
 BASE_COLOR = "tab:red"
@@ -188,4 +189,29 @@ def plot_leftovers(diagnosis, baseline_leftovers, *, fig: FigureBase | None = No
         ax.legend(fontsize="x-small")
     fig.suptitle("What is left against the noise" + (" -- an effect outside the catalogue?" if diagnosis.unexplained
                                                       else ""))
+    return fig
+
+
+def plot_profiles(diagnosis, *, fig: FigureBase | None = None) -> FigureBase:
+    """For each named cause, F_O with its magnitude held and the rest refitted, against that magnitude: the fit
+    should sit at the bottom (``pipeline.diagnosis.profile``)."""
+    profiles = [c.profile for c in diagnosis.causes if c.profile is not None]
+    fig = figure_for(fig, 4.0 * max(1, len(profiles)) + 1.0, 3.6)
+    axes = fig.subplots(1, max(1, len(profiles)), squeeze=False)[0]
+    if not profiles:
+        axes[0].set_axis_off()
+        axes[0].text(0.5, 0.5, "no cause named: no profile", ha="center", va="center")
+    for ax, p in zip(axes, profiles):
+        sd = p.noise_sd if p.noise_sd > 0 and math.isfinite(p.noise_sd) else 1.0
+        rise = (np.asarray(p.f) - p.fit_f) / sd
+        ax.plot(p.magnitudes, rise, "o-", color=EXT_COLOR, label="held, the rest refitted")
+        ax.plot([p.fit_magnitude], [0.0], "*", ms=12, color=EXP_COLOR, label="the fit")
+        ax.axhline(-p.tie_z, color="0.5", ls="--", lw=0.8, label=f"{p.tie_z:g} noise SD below the fit")
+        ax.set_xscale("log" if min(p.magnitudes) > 0 else "linear")
+        ax.set_xlabel(f"{p.key} [{p.unit}]")
+        ax.set_ylabel("F_O - F_O(fit) [noise SD]")
+        ax.set_title(f"{p.effect}: " + ("at its minimum" if p.at_minimum else "NOT at its minimum"),
+                     fontsize="small")
+        ax.legend(fontsize="x-small")
+    fig.suptitle("Each cause's fit against the profile over its magnitude")
     return fig

@@ -53,12 +53,20 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
                     gain_percent=_finite(100 * disc.gain), z=_finite(disc.z), fit_z=_finite(disc.fit_z),
                     z_critical=float(disc.z_critical), run_gains=[_finite(g) for g in disc.run_gains])
 
+    def profile(p) -> dict | None:
+        if p is None:
+            return None
+        return dict(key=p.key, unit=p.unit, magnitudes=[float(v) for v in p.magnitudes],
+                    objective=[_finite(f) for f in p.f], fit_objective=_finite(p.fit_f),
+                    deficit_noise_sd=_finite(p.deficit), at_minimum=bool(p.at_minimum))
+
     chosen = next((c for c in d.candidates if c.effect == d.cause), None)
     return dict(
         cause=d.cause,
         causes=[dict(name=c.name, magnitude=float(c.magnitude), magnitude_key=effect_by_name(c.name).headline,
                      magnitude_se=_finite(c.magnitude_se), params={k: float(v) for k, v in c.params.items()},
-                     gain_percent=_finite(c.gain_percent), z=_finite(c.z)) for c in d.causes],
+                     gain_percent=_finite(c.gain_percent), z=_finite(c.z), profile=profile(c.profile))
+                for c in d.causes],
         rounds=[dict(base_effects=list(r.base_effects), base_objective=_finite(r.base_objective), cause=r.cause,
                      ambiguous=list(r.ambiguous), z_critical=float(r.z_critical),
                      candidates=[cand(c) for c in r.candidates]) for r in d.rounds],
@@ -102,7 +110,7 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     params_path = out / "extended.toml"
     json_path = json_path if json_path is not None else out / "report.json"
     for p in [params_path] + ([] if is_stdout(json_path) else [json_path]) + [out / f"{n}.png" for n in ("residuals", "signatures", "harmonics",
-                                                                    "candidates", "models", "leftovers")]:
+                                                                    "candidates", "models", "leftovers", "profiles")]:
         refuse_existing(p, force)
     header = (f"Model diagnosis by pendulum-rig of {', '.join(Path(s).name for s in d.sources)}\n"
               + (f"causes: {', '.join(c.name for c in d.causes)} (held-out F_O {d.baseline_objective:.4g} -> "
@@ -117,6 +125,7 @@ def write_report(d: Diagnosis, directory, *, json_path=None, force: bool = False
     save_figure(dp.plot_candidates(d), out / "candidates.png", force=True)
     save_figure(dp.plot_models(d, d.runs, d.baseline_series, d.extended_series), out / "models.png", force=True)
     save_figure(dp.plot_leftovers(d, d.baseline_leftovers), out / "leftovers.png", force=True)
+    save_figure(dp.plot_profiles(d), out / "profiles.png", force=True)
     data = report_json(d, str(params_path))
     write_json(json_path, data, force=True)
     return data

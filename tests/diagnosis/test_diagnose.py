@@ -163,7 +163,7 @@ def test_rig_diagnose_names_a_hidden_tilt_and_its_size(tilt_case):
     assert report["unexplained"] is False
     ext = load_params(report["params_file"])
     assert ext.effects["guide-tilt"]["alpha"] == pytest.approx(0.01, rel=0.25)
-    for fig in ("residuals", "signatures", "harmonics", "candidates", "models", "leftovers"):
+    for fig in ("residuals", "signatures", "harmonics", "candidates", "models", "leftovers", "profiles"):
         assert (tmp / "diag" / f"{fig}.png").stat().st_size > 10_000
     assert "cause: guide-tilt" in result.output
 
@@ -375,6 +375,19 @@ def test_a_tie_is_settled_by_the_round_after_it_only_when_held_out_runs_and_fit_
     nothing = rnd(None, cand("air-drag", 7e-5, 1.0))
     after_imb_worse = rnd("phi-offset", cand("phi-offset", 9e-5, 1.5))
     assert settle_tie(tied, {"crank-imbalance": after_imb_worse, "guide-tilt": nothing}, sd, settings)[0] is None
+    # the imbalance alone names nothing more, the tilt's branch names the imbalance next and fits no better:
+    # the tilt needs the imbalance, not the other way round (seen at 60 s with the imbalance hidden)
+    imb_alone = rnd(None, cand("phi-offset", 7.1e-5, 0.9))
+    tilt_then_imb = rnd("crank-imbalance", cand("crank-imbalance", 7.1e-5 + 0.3 * sd, 0.9))
+    winner, note = settle_tie(tied, {"crank-imbalance": imb_alone, "guide-tilt": tilt_then_imb}, sd, settings)
+    assert winner == "crank-imbalance" and "which need it" in note, note
+    # unless the pair beats it: on the fit, or on held-out runs
+    tilt_then_imb_better = rnd("crank-imbalance", cand("crank-imbalance", 7.1e-5 - 5 * sd, 0.9))
+    assert settle_tie(tied, {"crank-imbalance": imb_alone, "guide-tilt": tilt_then_imb_better}, sd, settings)[0] \
+        is None
+    tilt_then_imb_held = rnd("crank-imbalance", cand("crank-imbalance", 7.1e-5, 0.1))
+    assert settle_tie(tied, {"crank-imbalance": imb_alone, "guide-tilt": tilt_then_imb_held}, sd, settings)[0] \
+        is None
 
 
 def test_a_cause_needs_a_size_the_fit_determines():
@@ -480,3 +493,25 @@ def test_the_noise_floor_of_a_model_slower_than_the_recording_does_not_fail():
     rm = remeasure(run, CFG, P.replace(K_M=P.K_M * 0.8))
     assert rm is not None and not np.isfinite(rm.clean.t_s[-1])
     assert rm.predictable_s > 0.0
+
+
+def test_the_profile_over_a_cause_magnitude_finds_a_fit_that_stopped_short_of_its_minimum():
+    """Runs with an offset of phi hidden: the fit from the truth sits at the bottom of its profile; a fit held at a
+    quarter of the offset (the valley a fit can stop in) is shown not to, and where the bottom lies."""
+    from pipeline.diagnosis.diagnose import measure_noise
+    from pipeline.diagnosis.fits import fit_model
+    from pipeline.diagnosis.profile import magnitude_profile
+
+    truth = P.with_effect("phi-offset", delta_phi=0.02)
+    runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(hidden_runs(truth, 3.0), U0)]
+    sd = measure_noise(runs, CFG, truth).objective_sd
+    good = fit_model(runs, CFG, truth, 6, effect="phi-offset")
+    prof = magnitude_profile(runs, CFG, good, "phi-offset", sd, 6, 2.0)
+    assert prof.at_minimum and prof.deficit <= 2.0, (prof.magnitudes, prof.f, prof.fit_f, sd)
+    assert len(prof.magnitudes) == 5 and prof.fit_magnitude in prof.magnitudes
+    assert min(prof.f) == pytest.approx(prof.fit_f, rel=1e-3)
+    # a fit whose offset did not move from a quarter of the truth (the rest fitted)
+    short = fit_model(runs, CFG, P.with_effect("phi-offset", delta_phi=0.005), 6)
+    prof = magnitude_profile(runs, CFG, replace(short, effect="phi-offset"), "phi-offset", sd, 6, 2.0)
+    assert not prof.at_minimum and prof.best_magnitude == pytest.approx(0.01), (prof.magnitudes, prof.f)
+    assert "did not reach its own minimum" in prof.describe()

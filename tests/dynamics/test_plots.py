@@ -20,6 +20,7 @@ from pipeline.data.figures import save_figure, save_figures  # noqa: E402
 from pipeline.data.recording import Recording, RecordingMeta  # noqa: E402
 from pipeline.data.signals import angle_series  # noqa: E402
 from pipeline.diagnosis import plots as dp  # noqa: E402
+from pipeline.diagnosis.profile import MagnitudeProfile  # noqa: E402
 from pipeline.diagnosis.residuals import noise_level, run_residuals  # noqa: E402
 from pipeline.dynamics import plots as yp  # noqa: E402
 from pipeline.dynamics.chaos import zero_one_test  # noqa: E402
@@ -59,7 +60,9 @@ def _diagnosis():
         screens=[SimpleNamespace(gain=0.5), SimpleNamespace(gain=-0.1)],
         candidates=[SimpleNamespace(effect="phi_offset", z=9.0, gain=0.6),
                     SimpleNamespace(effect="guide_tilt", z=float("inf"), gain=0.01)],
-        leftovers=[leftover])
+        leftovers=[leftover],
+        causes=[SimpleNamespace(profile=MagnitudeProfile("phi-offset", "delta_phi", "rad", (0.005, 0.01, 0.02),
+                                                         (3e-6, 1e-6, 4e-6), 0.01, 1e-6, 1e-7, 2.0))])
     run = SimpleNamespace(series=exp, source="runs/run1.h5")
     return d, [run], [sim], [exp], [leftover], (exp, sim)
 
@@ -116,6 +119,7 @@ DRAWINGS = {
     "candidates": ("fig", lambda i, **kw: dp.plot_candidates(i.d, **kw)),
     "models": ("fig", lambda i, **kw: dp.plot_models(i.d, i.runs, i.base, i.ext, **kw)),
     "leftovers": ("fig", lambda i, **kw: dp.plot_leftovers(i.d, i.left, **kw)),
+    "profiles": ("fig", lambda i, **kw: dp.plot_profiles(i.d, **kw)),
 }
 
 
