@@ -369,7 +369,8 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     different regimes one left-out run can be a regime the others do not
     cover, and its extrapolation error, not the effect, then decides the
     total (docs/diagnose.md); so the best is the significant candidate of
-    largest z. But where that best one's total held-out F_O is worse than the
+    largest z, or one that beats it head to head on the held-out runs
+    (``_unbeaten``). But where that best one's total held-out F_O is worse than the
     model's, or another candidate does better on the held-out runs in total,
     a candidate significant against the noise that fits all runs better than
     it (by more than tie_z standard deviations of the noise's F_O) ties with
@@ -383,7 +384,7 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
     if significant:
         # the most consistent gain, not the largest total: with a second effect in the data, or runs in
         # different regimes, one left-out run's extrapolation error can decide a total (docs/diagnose.md)
-        best = max(significant, key=lambda c: c.z)
+        best = _unbeaten(significant, settings.tie_z)
         ties = [other.effect for other in significant
                 if other is not best and paired_z(other.held_out, best.held_out)[0] < settings.tie_z]
         # The most consistent gain is not named against a candidate that fits all runs better (by more than
@@ -436,6 +437,28 @@ def decide(cands: Sequence[Candidate], settings: DiagnoseSettings, names: Sequen
                      f"{-100 * chosen.run_gains[worst]:.0f} % worse, a regime the other runs do not cover well "
                      f"enough to extrapolate the extended model's parameters to it")
     return Decision(cause, ambiguous, z_crit, tuple(notes))
+
+
+def _unbeaten(significant: Sequence[Candidate], tie_z: float) -> Candidate:
+    """The significant candidate of largest z, unless another predicts the held-out runs better than it head to
+    head (paired z above ``tie_z``): then that one, and so on while one is beaten.
+
+    z against the model says how consistently a candidate gains over the model,
+    not by how much: a candidate that gains 0.6 % in every revolution can
+    have the larger z than one that gains 99.99 % (seen at 60 s: a tilt at
+    z 24.0 against the hidden imbalance at 22.8). Compared head to head, on
+    the same revolutions, the second is far the better; taking the first
+    would call them a tie at best.
+    """
+    best, seen = max(significant, key=lambda c: c.z), set()
+    while best.effect not in seen:
+        seen.add(best.effect)
+        beats = [(paired_z(best.held_out, o.held_out)[0], o) for o in significant if o is not best]
+        beats = [(z, o) for z, o in beats if z > tie_z and o.effect not in seen]
+        if not beats:
+            break
+        best = max(beats, key=lambda zo: zo[0])[1]
+    return best
 
 
 def settle_tie(tied: Round, ahead: dict[str, Round], noise_sd: float, settings: DiagnoseSettings

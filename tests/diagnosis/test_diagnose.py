@@ -344,6 +344,24 @@ def test_a_lead_is_disputed_by_a_candidate_better_in_total_held_out_and_in_the_f
     assert decide([replace(stribeck, fit_z=2.0), ind], settings, names).cause == "motor-inductance"
 
 
+def test_the_larger_z_does_not_win_against_a_candidate_far_better_head_to_head():
+    """Seen at 60 s with an imbalance hidden: the tilt gains 0.6 % in every revolution (z 24.0), the imbalance
+    99.99 % (z 22.8); head to head the imbalance is far the better, so it is named, not tied with the tilt."""
+    from pipeline.diagnosis.diagnose import decide
+
+    settings, names = DiagnoseSettings(), ["-10.8 V", "-8 V", "-6.5 V"]
+    tilt = replace(_candidate("guide-tilt", 24.0, 1e-3, 1e-5, gain=0.006, f=1e-4),
+                   held_out=_three_held_out(0.994))
+    imb = replace(_candidate("crank-imbalance", 22.8, 5e-4, 1e-6, gain=0.9999, f=1e-8, fit_z=1e5),
+                  held_out=_three_held_out(1e-4))
+    d = decide([imb, tilt], settings, names)
+    assert d.cause == "crank-imbalance" and d.ambiguous == (), d.notes
+    # alike head to head: still a tie, whichever has the larger z
+    close = replace(imb, gain=0.006, held_out=_three_held_out(0.994), fit=tilt.fit)
+    d = decide([close, tilt], settings, names)
+    assert d.cause is None and set(d.ambiguous) == {"guide-tilt", "crank-imbalance"}, d.notes
+
+
 def test_a_tie_is_settled_by_the_round_after_it_only_when_held_out_runs_and_fit_agree():
     """Seen at 60 s with a tilt and air drag hidden: the tilt and the imbalance tie; from the tilt the next round
     names the drag (F_O 2.8e-7), from the imbalance phi-offset (8.4e-5), and the first pair predicts the held-out
