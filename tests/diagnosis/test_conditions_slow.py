@@ -1,5 +1,6 @@
 """The diagnosis on runs of a kind it was not built around: CSV from another system, ramps and level
-sequences, a run into the chaotic band, a coarser encoder with read noise, another sample rate.
+sequences, a run into the chaotic band, a coarser encoder with read noise, another sample rate; and a second
+set: a sinusoidally modulated voltage, a ramp down and a step from a running state at 500 Hz.
 
 Slow (``pytest -m slow``). The user's path: each run written as CSV
 (time_s,theta_rad,phi_rad,voltage_V) and nothing else, ``rig import`` without
@@ -18,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -44,6 +45,29 @@ PROFILES = {
 }
 
 
+@dataclass(frozen=True)
+class Condition:
+    """How the three runs of a case are driven and read."""
+
+    profiles: dict          # name: (profile, duration in s)
+    counts: int             # per revolution, both encoders
+    read_noise_rad: float   # white, before the counter
+    rate_hz: float
+
+
+CONDITIONS = {
+    "csv-2000-1kHz": Condition(PROFILES, COUNTS, READ_NOISE_RAD, RATE_HZ),
+    # a second set nothing was built around: a sinusoidally modulated voltage, a ramp down, a step from a running
+    # state; 4096 counts with less read noise but at 500 Hz (the magnitudes stay those of 2000 counts at the
+    # paper's rate: about 2.4 x the threshold at 500 Hz, from the sqrt(rate) of the noise's F_O)
+    "sine-4096-500Hz": Condition({
+        "sine": (VoltageProfile.from_callable(lambda t: -8.5 + 2.0 * math.sin(2 * math.pi * 0.1 * t), (0.0, 20.0),
+                                              dt_s=0.01), 20.0),
+        "ramp-down": (VoltageProfile.ramp(-11.0, -6.5, 0.0, 20.0), 20.0),
+        "running-step": (VoltageProfile.steps((0.0, 10.0), (-9.0, -7.0)), 20.0),
+    }, 4096, 1e-4, 500.0),
+}
+
 FACTOR = 3.0           # x the detection threshold ("a few times", docs/effects.md)
 SIZES = json.loads((Path(__file__).resolve().parents[2] / "docs" / "effect_sizes.json").read_text())
 
@@ -65,15 +89,16 @@ def _cases():
 CASES = _cases()
 
 
-def csv_runs(tmp_path, params, seed=0):
+def csv_runs(tmp_path, params, condition: Condition, seed=0):
     rng = np.random.default_rng(seed)
-    q = 2 * math.pi / COUNTS
+    q = 2 * math.pi / condition.counts
     paths = []
-    for name, (profile, duration_s) in PROFILES.items():
-        rec = simulate_recording(params, profile, duration_s, rate_hz=RATE_HZ,
-                                 encoder=EncoderResolution(COUNTS, COUNTS), hide_model=True)
-        th = (np.floor((rec.theta_rad + READ_NOISE_RAD * rng.standard_normal(len(rec))) / q) + 0.5) * q
-        ph = (np.floor((rec.phi_rad + READ_NOISE_RAD * rng.standard_normal(len(rec))) / q) + 0.5) * q
+    for name, (profile, duration_s) in condition.profiles.items():
+        rec = simulate_recording(params, profile, duration_s, rate_hz=condition.rate_hz,
+                                 encoder=EncoderResolution(condition.counts, condition.counts), hide_model=True)
+        noise = condition.read_noise_rad
+        th = (np.floor((rec.theta_rad + noise * rng.standard_normal(len(rec))) / q) + 0.5) * q
+        ph = (np.floor((rec.phi_rad + noise * rng.standard_normal(len(rec))) / q) + 0.5) * q
         rec = replace(rec, theta_rad=th, phi_rad=ph, theta_counts=None, phi_counts=None)
         csv = tmp_path / f"{name}.csv"
         export_csv(rec, csv)
@@ -81,10 +106,10 @@ def csv_runs(tmp_path, params, seed=0):
     return paths
 
 
-def _imported(tmp_path, params):
+def _imported(tmp_path, params, condition: Condition):
     runner = CliRunner()
     h5 = []
-    for csv in csv_runs(tmp_path, params):
+    for csv in csv_runs(tmp_path, params, condition):
         out = csv.with_suffix(".h5")
         r = runner.invoke(app, ["import", str(csv), str(out)])
         assert r.exit_code == 0, r.output
@@ -97,9 +122,10 @@ def _imported(tmp_path, params):
     return json.loads((out / "report.json").read_text())
 
 
+@pytest.mark.parametrize("condition", CONDITIONS)
 @pytest.mark.parametrize("name, values", CASES, ids=[c[0] for c in CASES])
-def test_each_hidden_effect_is_named_on_ramps_levels_and_a_chaotic_run_from_csv(tmp_path, name, values):
-    rep = _imported(tmp_path, paper_params().with_effect(name, **values))
+def test_each_hidden_effect_is_named_on_runs_of_other_kinds_from_csv(tmp_path, name, values, condition):
+    rep = _imported(tmp_path, paper_params().with_effect(name, **values), CONDITIONS[condition])
     head = effect_by_name(name).headline
     print(name, values, "->", rep["cause"], rep["ambiguous"], [(c["name"], c["magnitude"]) for c in rep["causes"]])
     assert rep["cause"] == name, (rep["cause"], rep["ambiguous"])
@@ -108,7 +134,8 @@ def test_each_hidden_effect_is_named_on_ramps_levels_and_a_chaotic_run_from_csv(
     assert rep["unexplained"] is False
 
 
-def test_no_hidden_effect_names_no_cause_on_ramps_levels_and_a_chaotic_run_from_csv(tmp_path):
-    rep = _imported(tmp_path, paper_params())
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_no_hidden_effect_names_no_cause_on_runs_of_other_kinds_from_csv(tmp_path, condition):
+    rep = _imported(tmp_path, paper_params(), CONDITIONS[condition])
     assert rep["cause"] is None and rep["causes"] == [], (rep["cause"], rep["causes"])
     assert rep["unexplained"] is False
