@@ -64,15 +64,7 @@ def _diagnose(tmp_path, params, tag, *extra):
     return json.loads((out / "report.json").read_text())
 
 
-_IMBALANCE_KNOWN = pytest.mark.xfail(strict=False, reason=(
-    "known (issue 11, 2026-12-22): with the held-out z on log losses, crank-imbalance and guide-tilt are both "
-    "significant and tie on held-out runs; the tilt has the larger z, the imbalance the better fit, so the "
-    "dispute rule calls them ambiguous and the look-ahead does not settle it; the discovery then finds the "
-    "imbalance as sin(theta) and cos(theta) terms (docs/diagnose.md, Measured). No wrong cause"))
-
-
-@pytest.mark.parametrize("name, values", [pytest.param(n, v, marks=_IMBALANCE_KNOWN) if n == "crank-imbalance"
-                                          else (n, v) for n, v in CASES], ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("name, values", CASES, ids=[c[0] for c in CASES])
 def test_each_hidden_effect_is_named_with_its_magnitude(tmp_path, name, values):
     report = _diagnose(tmp_path, P.with_effect(name, **values), name)
     assert report["cause"] == name, [(c["name"], c["z"], c["fit_z"], c["gain"]) for c in report["candidates"]]
