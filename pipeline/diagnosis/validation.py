@@ -191,11 +191,25 @@ def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: Angl
 MIN_REVOLUTIONS = 4
 """The fewest crank revolutions a run's compared part may have (fewer: the paired test cannot use it)."""
 
+RESIDUAL_RISE = 3.0
+"""A run that has not parted is cut at its predictability horizon where the RMS phi residual after the horizon is
+more than this many times the RMS before it (the factor by which a residual counts as well above another
+throughout the diagnosis)."""
+
 
 def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, limit_rad: float,
                      workers: int | None = None) -> tuple[list[Run], list[str]]:
     """Cut each run where the model (``params``) and the recording part for good (|phi residual| > limit_rad,
     rad; a chaotic run), with a note for each run cut or left out.
+
+    A run that passes through a chaotic band without parting (the fit bends
+    to follow it: seen with a voltage swept sinusoidally through the band,
+    on null data, where air drag was then named) is cut too: at its
+    predictability horizon, where the residual after it rises more than
+    RESIDUAL_RISE-fold over the residual before. A run that is not chaotic
+    but has a finite horizon (a slow drift of the twin: the paper's -10.8 V
+    run, 9.8 s) keeps its residual's size after it (0.99-fold with the true
+    model, 1.0-1.6-fold with an effect missing), and is kept whole.
 
     A run whose part before that holds fewer than MIN_REVOLUTIONS crank
     revolutions is left out (kept whole, its unpredictable rest would
@@ -211,28 +225,38 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
             continue
         r = np.abs(h.exp.phi_rad - h.sim.phi_rad)
         over = np.flatnonzero(r > limit_rad)
-        if not (over.size and over[0] < len(r) - 1):
-            out.append(run)
-            continue
+        parts = bool(over.size and over[0] < len(r) - 1)
         # Where the model parts for good, its motion is sensitive to its start: the part worth comparing ends
         # where a twin started one encoder count away has drifted GROWTH counts off (even the true model,
         # started from the recorded state, is no closer), not where the divergence has reached limit_rad: the
         # seconds of exponential growth before that would dominate every fit's F_O.
-        t_part = float(h.exp.t_s[int(over[0])])
         (clean,) = simulate_on_grids([(run, params, run.series)], config, rtol=config.rtol, atol=config.atol,
                                      workers=workers)
         horizon = (math.inf if clean is None else
                    run.t0_s + predictable_seconds(run, config, params, clean, recording_steps(run.recording)[1]))
-        t_cut = min(t_part, horizon)
+        if parts:
+            t_part = float(h.exp.t_s[int(over[0])])
+            t_cut = min(t_part, horizon)
+            why = (f"{run.source}: the simulation and the recording part after {t_part - run.t0_s:.2f} s "
+                   f"(|phi residual| > {limit_rad} rad)")
+            if horizon < t_part:
+                why += (f", and the model's motion is predictable for {horizon - run.t0_s:.2f} s (a start one "
+                        f"encoder count away drifts {GROWTH:g} counts off by then)")
+        else:
+            before, after = h.exp.t_s < horizon, h.exp.t_s >= horizon
+            rise = (math.sqrt(np.mean(r[after] ** 2) / np.mean(r[before] ** 2))
+                    if before.any() and after.sum() > 1 and np.any(r[before]) else 0.0)
+            if not rise > RESIDUAL_RISE:
+                out.append(run)
+                continue
+            t_cut = horizon
+            why = (f"{run.source}: the model's motion is predictable for {horizon - run.t0_s:.2f} s (a start one "
+                   f"encoder count away drifts {GROWTH:g} counts off by then), and the phi residual after that is "
+                   f"{rise:.1f} times its size before")
         try:
             part = run.series.first_seconds(t_cut, source=run.source)
         except RigError:  # parted before the crank has moved a grid step
             part = None
-        why = (f"{run.source}: the simulation and the recording part after {t_part - run.t0_s:.2f} s "
-               f"(|phi residual| > {limit_rad} rad)")
-        if horizon < t_part:
-            why += (f", and the model's motion is predictable for {horizon - run.t0_s:.2f} s (a start one encoder "
-                    f"count away drifts {GROWTH:g} counts off by then)")
         if part is not None and part.length_rad >= MIN_REVOLUTIONS * TWO_PI:
             out.append(replace(run, series=part))
             notes.append(f"{why}: chaotic or not yet settled motion cannot be compared point by point beyond that, "

@@ -533,3 +533,22 @@ def test_the_profile_over_a_cause_magnitude_finds_a_fit_that_stopped_short_of_it
     prof = magnitude_profile(runs, CFG, replace(short, effect="phi-offset"), "phi-offset", sd, 6, 2.0)
     assert not prof.at_minimum and prof.best_magnitude == pytest.approx(0.01), (prof.magnitudes, prof.f)
     assert "did not reach its own minimum" in prof.describe()
+
+
+def test_a_run_through_the_chaotic_band_is_cut_at_its_horizon_even_where_it_does_not_part():
+    """A voltage swept sinusoidally through the chaotic band (null data): beyond its predictability horizon the
+    residual rises tenfold and more, and the run is cut there although it never parts by the limit; the -10.8 V
+    step, whose twin also drifts off after 9.8 s but whose residual keeps its size, is kept whole."""
+    from model.voltage import VoltageProfile
+    from pipeline.diagnosis.validation import cut_where_parted
+
+    sine = VoltageProfile.from_callable(lambda t: -8.5 + 2.0 * math.sin(2 * math.pi * 0.1 * t), (0.0, 20.0), 0.01)
+    runs = []
+    for name, prof in (("sine", sine), ("-10.8 V", VoltageProfile.step(-10.8))):
+        rec = simulate_recording(P, prof, 20.0, rate_hz=500.0, encoder=EncoderResolution(4096, 4096),
+                                 hide_model=True)
+        runs.append(prepare_run(replace(rec, meta=replace(rec.meta, voltage_profile="")), CFG, source=name))
+    cut, notes = cut_where_parted(runs, P, CFG, limit_rad=10.0)
+    assert len(cut) == 2 and len(notes) == 1 and notes[0].startswith("sine: the model's motion is predictable"), notes
+    assert "times its size before" in notes[0]
+    assert 5.0 < cut[0].series.t_s[-1] < 12.0 and cut[1].series is runs[1].series
