@@ -164,14 +164,11 @@ GROWTH = 2.0
 """How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
 
 
-def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float) -> float:
+def twin_drift(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float
+               ) -> tuple[float, float]:
     """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
-    (``count_rad``) away in phi stay within GROWTH counts of each other; inf: the whole run.
-
-    Beyond it the motion is sensitive to its start (chaos, or a transient near
-    a bifurcation): no model, right or wrong, can follow the recording point
-    by point, and a residual there says nothing about a missing effect.
-    """
+    (``count_rad``) away in phi stay within GROWTH counts of each other (inf: the whole run), and how far apart
+    they get over the run, in counts."""
     from model.integrate import simulate
 
     count = count_rad or 1e-3
@@ -181,20 +178,33 @@ def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: Angl
     end = float(clean.t_s[clean.n_reached - 1]) if clean.n_reached else run.end_s
     twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
     if not twin.success:
-        return 0.0
+        return 0.0, math.inf
     tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
     n = min(clean.n_reached, tw.n_reached)
-    apart = np.flatnonzero(np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) > GROWTH * count)
-    return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
+    sep = np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) / count
+    apart = np.flatnonzero(sep > GROWTH)
+    horizon = math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
+    return horizon, float(np.max(sep)) if n else 0.0
+
+
+def predictable_seconds(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float) -> float:
+    """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
+    (``count_rad``) away in phi stay within GROWTH counts of each other; inf: the whole run.
+
+    Beyond it the motion is sensitive to its start (chaos, or a transient near
+    a bifurcation): no model, right or wrong, can follow the recording point
+    by point, and a residual there says nothing about a missing effect.
+    """
+    return twin_drift(run, config, params, clean, count_rad)[0]
 
 
 MIN_REVOLUTIONS = 4
 """The fewest crank revolutions a run's compared part may have (fewer: the paired test cannot use it)."""
 
-RESIDUAL_RISE = 3.0
-"""A run that has not parted is cut at its predictability horizon where the RMS phi residual after the horizon is
-more than this many times the RMS before it (the factor by which a residual counts as well above another
-throughout the diagnosis)."""
+CHAOTIC_DRIFT = 10.0 * GROWTH
+"""A twin (one count away) that ends more than this many counts from the model's motion has diverged, not drifted:
+the run is chaotic past its horizon. Measured on the paper's model: a periodic run's twin drifts up to 5 counts
+(-10.8 V, 60 s; 12 with air drag), a transient's 9 (-10 V); through the chaotic band 44 to 13,000."""
 
 
 def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, limit_rad: float,
@@ -204,12 +214,11 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
 
     A run that passes through a chaotic band without parting (the fit bends
     to follow it: seen with a voltage swept sinusoidally through the band,
-    on null data, where air drag was then named) is cut too: at its
-    predictability horizon, where the residual after it rises more than
-    RESIDUAL_RISE-fold over the residual before. A run that is not chaotic
-    but has a finite horizon (a slow drift of the twin: the paper's -10.8 V
-    run, 9.8 s) keeps its residual's size after it (0.99-fold with the true
-    model, 1.0-1.6-fold with an effect missing), and is kept whole.
+    on null data, where air drag was then named) is cut too, at its
+    predictability horizon, where the model's own twin diverges (more than
+    CHAOTIC_DRIFT counts apart by the end): a property of the model's
+    dynamics, not of how well it fits. A run whose twin only drifts (the
+    paper's -10.8 V step: 2 counts after 9.8 s, 5 by 60 s) is kept whole.
 
     A run whose part before that holds fewer than MIN_REVOLUTIONS crank
     revolutions is left out (kept whole, its unpredictable rest would
@@ -232,8 +241,9 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
         # seconds of exponential growth before that would dominate every fit's F_O.
         (clean,) = simulate_on_grids([(run, params, run.series)], config, rtol=config.rtol, atol=config.atol,
                                      workers=workers)
-        horizon = (math.inf if clean is None else
-                   run.t0_s + predictable_seconds(run, config, params, clean, recording_steps(run.recording)[1]))
+        horizon, drift = ((math.inf, 0.0) if clean is None else
+                          twin_drift(run, config, params, clean, recording_steps(run.recording)[1]))
+        horizon += run.t0_s
         if parts:
             t_part = float(h.exp.t_s[int(over[0])])
             t_cut = min(t_part, horizon)
@@ -242,17 +252,13 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
             if horizon < t_part:
                 why += (f", and the model's motion is predictable for {horizon - run.t0_s:.2f} s (a start one "
                         f"encoder count away drifts {GROWTH:g} counts off by then)")
-        else:
-            before, after = h.exp.t_s < horizon, h.exp.t_s >= horizon
-            rise = (math.sqrt(np.mean(r[after] ** 2) / np.mean(r[before] ** 2))
-                    if before.any() and after.sum() > 1 and np.any(r[before]) else 0.0)
-            if not rise > RESIDUAL_RISE:
-                out.append(run)
-                continue
+        elif drift > CHAOTIC_DRIFT:
             t_cut = horizon
             why = (f"{run.source}: the model's motion is predictable for {horizon - run.t0_s:.2f} s (a start one "
-                   f"encoder count away drifts {GROWTH:g} counts off by then), and the phi residual after that is "
-                   f"{rise:.1f} times its size before")
+                   f"encoder count away drifts {GROWTH:g} counts off by then, and {drift:.0f} by the end)")
+        else:
+            out.append(run)
+            continue
         try:
             part = run.series.first_seconds(t_cut, source=run.source)
         except RigError:  # parted before the crank has moved a grid step

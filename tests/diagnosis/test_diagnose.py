@@ -536,9 +536,9 @@ def test_the_profile_over_a_cause_magnitude_finds_a_fit_that_stopped_short_of_it
 
 
 def test_a_run_through_the_chaotic_band_is_cut_at_its_horizon_even_where_it_does_not_part():
-    """A voltage swept sinusoidally through the chaotic band (null data): beyond its predictability horizon the
-    residual rises tenfold and more, and the run is cut there although it never parts by the limit; the -10.8 V
-    step, whose twin also drifts off after 9.8 s but whose residual keeps its size, is kept whole."""
+    """A voltage swept sinusoidally through the chaotic band (null data): the model's twin one count away diverges
+    past the run's predictability horizon, and the run is cut there although it never parts by the limit; the
+    -10.8 V step, whose twin drifts 2 counts off after 9.8 s but stays within a few, is kept whole."""
     from model.voltage import VoltageProfile
     from pipeline.diagnosis.validation import cut_where_parted
 
@@ -550,5 +550,5 @@ def test_a_run_through_the_chaotic_band_is_cut_at_its_horizon_even_where_it_does
         runs.append(prepare_run(replace(rec, meta=replace(rec.meta, voltage_profile="")), CFG, source=name))
     cut, notes = cut_where_parted(runs, P, CFG, limit_rad=10.0)
     assert len(cut) == 2 and len(notes) == 1 and notes[0].startswith("sine: the model's motion is predictable"), notes
-    assert "times its size before" in notes[0]
+    assert "chaotic" in notes[0]
     assert 5.0 < cut[0].series.t_s[-1] < 12.0 and cut[1].series is runs[1].series
