@@ -70,10 +70,11 @@ def test_rig_demo_with_the_whole_catalogue_finds_a_hidden_guide_tilt(tmp_path):
 
 @pytest.mark.slow  # two diagnoses, two designs, five acquisitions: some ten minutes on two cores
 @pytest.mark.xfail(strict=False, reason=(
-    "known (issue 12): the four-run diagnosis does not name the hidden pivot-stribeck. Once it named "
-    "motor-inductance (a wrong cause); since the widened dispute rule (2026-12-22) it calls the two ambiguous "
-    "(pivot-stribeck: held-out gain 20 %, z 6.1; motor-inductance: -1 %, z 15.6), and the I_b refit over four "
-    "runs moves I_b 46-fold, so its standard error is not the predicted one; docs/design.md"))
+    "known (issue 12, 2026-12-22): with the head-to-head rule the three-run diagnosis already names the hidden "
+    "pivot-stribeck (z 8.8; the demo's case is no longer ambiguous), and on four runs with the designed run (a ramp "
+    "to -12 V) the refitted paper's model fits all runs 1000 times worse than the noise and nothing is named "
+    "(Stribeck z 2.6); the I_b refit over four runs gives a standard error 14 times the predicted one; "
+    "docs/design.md"))
 def test_rig_demo_design_closes_the_loop(tmp_path):
     out = tmp_path / "design"
     result = CliRunner().invoke(app, ["demo", "--design", "--duration", "12", "--speed", "20", "--out", str(out)])
