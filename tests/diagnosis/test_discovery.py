@@ -224,7 +224,8 @@ _FRICTION_KNOWN = pytest.mark.xfail(strict=False, reason=(
     "known (issue 11, 2026-12-22): with the held-out z on log losses, crank-imbalance (z 8.7, 27 % held-out "
     "gain) is named before the discovery finds the friction (0.204 N) and a cos(theta) term against the "
     "imbalance, and the imbalance is not withdrawn: refitted away with those terms the fit loses more than "
-    "z_crit, and the terms found on the paper's model alone fit worse (docs/diagnose.md)"))
+    "z_crit, and the terms found on the paper's model alone fit worse; re-run with the head-to-head rule, the same, "
+    "and the profile check flags the imbalance's fit (14.1 noise SD lower at twice its magnitude) (docs/diagnose.md)"))
 
 
 def _known(name):
