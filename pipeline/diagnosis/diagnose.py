@@ -617,6 +617,9 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                                      settings.fold_iterations, settings.tie_z, workers)
         if not prof.at_minimum:
             notes.append(f"{tag}{prof.describe()}")
+            chosen = _refit_from_profile(runs, model_config, chosen, prof, settings, notes, tag)
+            rnd = replace(rnd, candidates=tuple(chosen if c.effect == chosen.effect else c for c in rnd.candidates))
+            rounds[-1] = rnd
         causes.append(Cause(chosen.effect, chosen.magnitude, chosen.magnitude_se, chosen.values,
                             100.0 * (before - chosen.objective) / before if before > 0 else 0.0, chosen.z, prof))
         say(f"{tag}named {chosen.effect}; the next round starts from the model with it")
@@ -683,6 +686,29 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         extended_series=tuple(rm.clean if rm else None for rm in ext_rm), chaos=chaos,
         notes=base.notes + tuple(notes), causes=tuple(causes), rounds=tuple(rounds), discovery=discovery,
         seconds=clock)
+
+
+def _refit_from_profile(runs: Sequence[Run], config: FitConfig, chosen: Candidate, prof: MagnitudeProfile,
+                        settings: DiagnoseSettings, notes: list, tag: str) -> Candidate:
+    """The named cause refitted from the lowest point of its profile, every parameter free; kept if it ends lower.
+
+    Its held-out validation stays the one that named it: what changes is the
+    size reported and the model the next round starts from.
+    """
+    if prof.best_params is None:
+        return chosen
+    refit = fit_model(runs, config, prof.best_params, settings.fit_iterations, effect=chosen.effect,
+                      workers=settings.workers)
+    if not refit.f < chosen.fit.f:
+        return chosen
+    head = effect_by_name(chosen.effect).headline
+    k = refit.names.index(f"{EFFECT_PREFIX}{chosen.effect}.{head}")
+    magnitude = float(refit.params.effects[chosen.effect][head])
+    notes.append(f"{tag}{chosen.effect} refitted from there: {head} = {magnitude:.4g} (was {chosen.magnitude:.4g}), "
+                 f"F_O {refit.f:.4g} on all runs (was {chosen.fit.f:.4g})")
+    gain, sd = chosen.fit_gain + chosen.fit.f - refit.f, _noise_sd(chosen)
+    return replace(chosen, fit=refit, magnitude=magnitude, magnitude_se=float(refit.se[k]), fit_gain=gain,
+                   fit_z=gain / sd if math.isfinite(sd) and sd > 0 else chosen.fit_z)
 
 
 def _noise_sd(c: Candidate) -> float:

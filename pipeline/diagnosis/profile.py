@@ -8,15 +8,17 @@ value, docs/diagnose.md). The profile checks it: the headline held at a few
 multiples of the fitted value, every other parameter refitted; if any of
 those fits ends lower than the fit itself by more than ``tie_z`` standard
 deviations of the noise's F_O (what tells two fits apart everywhere in the
-diagnosis), the fit did not reach its minimum and the report says so.
+diagnosis), the fit did not reach its minimum: the diagnosis refits the
+cause from the lowest point (``best_params``) and reports both.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 from model.effects import effect_by_name
+from model.params import Params
 from pipeline.data.runs import Run
 from pipeline.diagnosis.fits import Fit, clip_values, fit_model
 from pipeline.fit.config import FitConfig
@@ -41,6 +43,7 @@ class MagnitudeProfile:
     fit_f: float
     noise_sd: float                 # standard deviation of the noise's F_O
     tie_z: float
+    best_params: Params | None = field(default=None, compare=False, repr=False)  # at the lowest point held
 
     @property
     def deficit(self) -> float:
@@ -85,14 +88,16 @@ def magnitude_profile(runs: Sequence[Run], config: FitConfig, fit: Fit, effect: 
     values = dict(fit.params.effects[effect])
     m = float(values[head.key])
     cfg = config.with_effect(effect, keys=[p.key for p in eff.params if p.key != head.key])
-    points = {m: fit.f}
+    points, params = {m: fit.f}, {}
     for factor in PROFILE_FACTORS:
         held = clip_values(effect, {**values, head.key: m * factor})
         v = float(held[head.key])
         if v in points:
             continue
         start = fit.params.with_effect(effect, **{**values, head.key: v})
-        points[v] = fit_model(runs, cfg, start, iterations, workers=workers).f
+        held_fit = fit_model(runs, cfg, start, iterations, workers=workers)
+        points[v], params[v] = held_fit.f, held_fit.params
     order = sorted(points)
+    lowest = min(order, key=points.__getitem__)
     return MagnitudeProfile(effect, head.key, head.unit, tuple(order), tuple(points[v] for v in order), m, fit.f,
-                            float(noise_sd), float(tie_z))
+                            float(noise_sd), float(tie_z), params.get(lowest))

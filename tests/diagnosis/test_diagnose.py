@@ -533,6 +533,10 @@ def test_the_profile_over_a_cause_magnitude_finds_a_fit_that_stopped_short_of_it
     prof = magnitude_profile(runs, CFG, replace(short, effect="phi-offset"), "phi-offset", sd, 6, 2.0)
     assert not prof.at_minimum and prof.best_magnitude == pytest.approx(0.01), (prof.magnitudes, prof.f)
     assert "did not reach its own minimum" in prof.describe()
+    # the lowest point's parameters, from which the diagnosis refits the cause with everything free
+    assert prof.best_params.effects["phi-offset"]["delta_phi"] == pytest.approx(0.01)
+    again = fit_model(runs, CFG, prof.best_params, 6, effect="phi-offset")
+    assert again.f < min(prof.f) and again.params.effects["phi-offset"]["delta_phi"] == pytest.approx(0.02, rel=0.1)
 
 
 def test_a_run_through_the_chaotic_band_is_cut_at_its_horizon_even_where_it_does_not_part():
