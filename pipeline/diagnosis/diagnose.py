@@ -645,15 +645,16 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
                                  tied=[(c.effect, c.held_out) for c in rounds[-1].candidates
                                        if c.effect in rounds[-1].ambiguous])
         if discovery.accepted and causes:
-            withdrawn, discovery = withdraw_replaced(
+            withdrawn, discovery, stepped = withdraw_replaced(
                 runs, model_config.with_effect(FOUND_TERMS, keys=[t.term.key for t in discovery.terms]), discovery,
                 [c.name for c in causes], base_loo, floor.objective_sd, alpha=settings.family_alpha,
                 iterations=settings.fit_iterations, fold_iterations=settings.fold_iterations, workers=workers)
+            notes.extend(stepped)
             if withdrawn:
                 causes = [c for c in causes if c.name not in withdrawn]
-                notes.append(f"{' and '.join(withdrawn)} withdrawn: with the terms found, the model fits all runs "
-                             "as well without it (the nearest catalogue effect to a law outside the catalogue); "
-                             "the terms' held-out gain is then over the paper's model")
+                notes.append(f"{' and '.join(withdrawn)} withdrawn: the terms found take its place (the nearest "
+                             "catalogue effect to a law outside the catalogue); the terms' held-out gain is then "
+                             "over the paper's model")
         if discovery.accepted:
             extended, model_loo = discovery.fit.params, discovery.loo
             ext_rm = tuple(remeasure(r, config, extended) for r in runs)

@@ -328,36 +328,57 @@ def discover(runs: Sequence[Run], config: FitConfig, model: Fit, model_loo: Leav
 
 def withdraw_replaced(runs: Sequence[Run], config: FitConfig, found: Discovery, causes: Sequence[str],
                       base_loo: LeaveOneOut, noise_sd: float, *, alpha: float, iterations: int,
-                      fold_iterations: int, workers: int | None = None) -> tuple[tuple[str, ...], Discovery]:
+                      fold_iterations: int, workers: int | None = None
+                      ) -> tuple[tuple[str, ...], Discovery, tuple[str, ...]]:
     """The named causes that accepted terms take the place of, and the terms refitted without them.
 
-    Stepwise selection in both directions: a cause named before the terms were
-    found may have been the nearest catalogue effect to a law outside the
-    catalogue (an imbalance for a ripple u sin(theta), whose terms then hold
-    sin(theta) and cos(theta) cancelling the imbalance). Each cause, the last
-    first, is refitted away with the terms; if the fit on all runs loses no
-    more than z_crit (``alpha`` over the causes) standard deviations of the
-    noise's F_O (``noise_sd``), the cause is withdrawn. The terms left
-    significant are then refitted and validated on held-out runs against
-    ``base_loo`` (the paper's model's). ``config``: the fit of ``found``'s
-    model, causes and terms. Returns the withdrawn causes and the discovery
-    (unchanged if none).
+    Stepwise selection in both directions, by the rules a cause was named by:
+    a cause named before the terms were found may have been the nearest
+    catalogue effect to a law outside the catalogue (an imbalance for a ripple
+    u sin(theta), whose terms then hold sin(theta) and cos(theta) cancelling
+    the imbalance). Each cause, the last first, is refitted away with the
+    terms, and it is withdrawn if, beside the terms, it no longer passes the
+    tests that named it: the fit on all runs gains more than z_crit (``alpha``
+    over the causes) standard deviations of the noise's F_O (``noise_sd``)
+    with it, and its held-out improvement over the model without it has
+    z > z_crit with most left-out runs better. The terms left significant are
+    then refitted and validated on held-out runs against ``base_loo`` (the
+    paper's model's). ``config``: the fit of ``found``'s model, causes and
+    terms. Returns the withdrawn causes, the discovery (unchanged if none) and
+    a line for each cause tried, with its figures.
     """
     z_crit = float(stats.norm.isf(alpha / max(1, len(causes))))
-    fit, cfg, withdrawn = found.fit, config, []
+    fit, cfg, loo, withdrawn, lines = found.fit, config, found.loo, [], []
     for cause in reversed(causes):
         cfg_without = cfg.without_effect(cause)
         start = fit.params.replace(effects={k: dict(v) for k, v in fit.params.effects.items() if k != cause})
         without = fit_model(runs, cfg_without, start, iterations, workers=workers)
-        if (without.f - fit.f) / noise_sd <= z_crit:
+        fit_z = (without.f - fit.f) / noise_sd
+        if fit_z <= z_crit:
+            lines.append(f"{cause} withdrawn: beside the terms it gains {fit_z:.1f} noise SD in the fit "
+                         f"(needs > {z_crit:.2f})")
             withdrawn.append(cause)
-            fit, cfg = without, cfg_without
+            fit, cfg, loo = without, cfg_without, None
+            continue
+        if loo is None:
+            loo = leave_one_out(runs, cfg, fit.params, fold_iterations, workers=workers)
+        loo_without = leave_one_out(runs, cfg_without, without.params, fold_iterations, workers=workers)
+        z, _ = paired_z(loo_without.held_out, loo.held_out)
+        better = float(np.median(run_gains(loo_without.held_out, loo.held_out))) > 0
+        if z > z_crit and better:
+            lines.append(f"{cause} kept beside the terms: fit {fit_z:.1f} noise SD, held-out z = {z:.1f}")
+            continue
+        why = f"held-out z = {z:.1f} (needs > {z_crit:.2f})" if not z > z_crit else "most left-out runs worse"
+        lines.append(f"{cause} withdrawn: beside the terms it gains {fit_z:.1f} noise SD in the fit, but on "
+                     f"held-out runs {why}")
+        withdrawn.append(cause)
+        fit, cfg, loo = without, cfg_without, loo_without
     if not withdrawn:
-        return (), found
+        return (), found, tuple(lines)
     fit, cfg, kept = _significant_terms(runs, cfg, fit, [ft.term.key for ft in found.terms],
                                         found.selection.z_critical, iterations, workers)
     loo = leave_one_out(runs, cfg, fit.params, fold_iterations, workers=workers)
     z, gain = paired_z(base_loo.held_out, loo.held_out)
     terms = tuple(FoundTerm(next(t for t in TERMS if t.key == k), _coef(fit, k), _se(fit, k)) for k in kept)
     return tuple(withdrawn), replace(found, fit=fit, loo=loo, terms=terms, z=z, gain=gain,
-                                     run_gains=run_gains(base_loo.held_out, loo.held_out))
+                                     run_gains=run_gains(base_loo.held_out, loo.held_out)), tuple(lines)

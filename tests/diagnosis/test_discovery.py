@@ -222,10 +222,10 @@ _MOTOR_KNOWN = pytest.mark.xfail(strict=False, reason=(
 
 _FRICTION_KNOWN = pytest.mark.xfail(strict=False, reason=(
     "known (issue 11, 2026-12-22): with the held-out z on log losses, crank-imbalance (z 8.7, 27 % held-out "
-    "gain) is named before the discovery finds the friction (0.204 N) and a cos(theta) term against the "
-    "imbalance, and the imbalance is not withdrawn: refitted away with those terms the fit loses more than "
-    "z_crit, and the terms found on the paper's model alone fit worse; re-run with the head-to-head rule, the same, "
-    "and the profile check flags the imbalance's fit (14.1 noise SD lower at twice its magnitude) (docs/diagnose.md)"))
+    "gain) is named before the discovery finds the friction (0.203 N) and a cos(theta) term against the "
+    "imbalance, and the imbalance is not withdrawn: beside those terms it still gains 5.9 noise SD in the fit and "
+    "predicts the held-out runs better at z 7.2 (the backward step's tests); its profile-refitted size is "
+    "5.25e-4 kg m, most of it cancelled by the cos(theta) term (docs/diagnose.md)"))
 
 
 def _known(name):
@@ -255,7 +255,8 @@ def test_the_diagnosis_finds_an_effect_outside_the_catalogue_as_terms(name, caps
 def test_a_cause_the_found_terms_take_the_place_of_is_withdrawn_and_a_real_one_kept():
     """A ripple 3e-4 N m/V u sin(theta), first named as a crank imbalance (the slow case of docs/diagnose.md): with
     u sin(theta), sin(theta) and cos(theta) found, the imbalance is refitted away and withdrawn, and sin(theta) and
-    cos(theta) go with it. On a rig with a real imbalance and no ripple, the same imbalance stays."""
+    cos(theta) go with it. On a rig with a real imbalance and no ripple, the same imbalance stays: it still passes,
+    beside the terms, the fit's and the held-out test that named it."""
     from pipeline.diagnosis.discovery import EFFECT, Discovery, TermSelection, start_with_terms, withdraw_replaced
     from pipeline.diagnosis.fits import fit_model
     from pipeline.diagnosis.validation import leave_one_out
@@ -280,9 +281,9 @@ def test_a_cause_the_found_terms_take_the_place_of_is_withdrawn_and_a_real_one_k
                           source=f"{u} V") for u in U0]
     base_loo = leave_one_out(ripple, CFG, P, 10)
     cfg, disc = found(ripple, 7.25e-4, ["t_sin1", "t_cos1", "t_u_sin1"], 3e-4)
-    withdrawn, after = withdraw_replaced(ripple, cfg, disc, ["crank-imbalance"], base_loo, noise_sd(ripple),
+    withdrawn, after, lines = withdraw_replaced(ripple, cfg, disc, ["crank-imbalance"], base_loo, noise_sd(ripple),
                                          alpha=1e-3, iterations=25, fold_iterations=10)
-    assert withdrawn == ("crank-imbalance",)
+    assert withdrawn == ("crank-imbalance",) and lines[0].startswith("crank-imbalance withdrawn"), lines
     assert "crank-imbalance" not in after.fit.params.effects
     kept = {t.term.key: t.coefficient for t in after.terms}
     assert "t_u_sin1" in kept and kept["t_u_sin1"] == pytest.approx(3e-4, rel=0.05), kept
@@ -292,7 +293,8 @@ def test_a_cause_the_found_terms_take_the_place_of_is_withdrawn_and_a_real_one_k
     imbalanced = [prepare_run(scipy_recording(u, 6.0, lambda y, u: (-e * g * math.sin(y[0]), 0.0)), CFG,
                               source=f"{u} V") for u in U0]
     cfg, disc = found(imbalanced, 7e-4, ["t_u_sin1"], 1e-5)
-    withdrawn, after = withdraw_replaced(imbalanced, cfg, disc, ["crank-imbalance"],
+    withdrawn, after, lines = withdraw_replaced(imbalanced, cfg, disc, ["crank-imbalance"],
                                          leave_one_out(imbalanced, CFG, P, 10), noise_sd(imbalanced), alpha=1e-3,
                                          iterations=25, fold_iterations=10)
     assert withdrawn == () and after is disc
+    assert lines[0].startswith("crank-imbalance kept beside the terms"), lines
