@@ -576,12 +576,12 @@ def design_cmd(
         say("telling apart: " + ", ".join(m.name for m in models))
         result = design_discrimination(recordings, models, cfg, limits, families=names, budget=budget,
                                        progress=progress)
-        say(f"proposed: {result.description}; smallest separation z = {result.score:.3g} "
+        say(f"proposed: {result.description}; smallest held-out z = {result.score:.3g} "
             f"(reference, {result.reference_description}: {result.reference_score:.3g})")
         for s in result.separations:
-            say(f"  {s.truth} true, {s.rival} refitted: z = {s.z:.3g} (F_O integral {s.leftover:.3g} rad left of "
-                f"{s.raw:.3g} before its refit; the noise's {s.noise:.3g} rad; the diagnosis's paired z on this "
-                f"run alone {s.z_paired:.3g})")
+            say(f"  {s.truth} true, {s.rival} refitted: the diagnosis's held-out z on this run {s.z_paired:.3g} "
+                f"(F_O integral {s.leftover:.3g} rad left of {s.raw:.3g} before its refit; the noise's "
+                f"{s.noise:.3g} rad; separation z {s.z:.3g})")
     else:
         model = Model("fitted", start, cfg)
         if target is not None:

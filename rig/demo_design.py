@@ -42,7 +42,7 @@ class DesignDemoResult:
     ambiguous_before: list
     cause_after: str | None
     ambiguous_after: list
-    separation_z: float
+    held_out_z: float     # the design's criterion on the proposed run (smallest over the pair)
     reference_z: float
     se_I_b: dict           # "before", "predicted", "recorded" (kg m^2)
     page: Path
@@ -108,7 +108,7 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budge
     design = design_discrimination(runs, models, config, limits, budget=budget, progress=lambda s: say(f"    {s}"))
     write_text(out / "next.toml", profile_toml(design, "rig demo --design, part 1"), force=True)
     save_figure(plot_design(design), out / "design.png", force=True)
-    say(f"    proposed: {design.description}; separation z = {design.score:.3g} "
+    say(f"    proposed: {design.description}; smallest held-out z = {design.score:.3g} "
         f"(reference {design.reference_description}: {design.reference_score:.3g})")
     clock["design"] = time.perf_counter() - t
 
@@ -155,7 +155,7 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
     css = ("body{font-family:sans-serif;max-width:1150px;margin:2em auto;line-height:1.4}img{max-width:100%}"
            "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:2px 8px}"
            "th{background:#eee}.ok{color:#070}.bad{color:#a00}")
-    sep_rows = [(f"{s.truth} true, {s.rival} refitted", f"{s.z:.3g}") for s in design.separations]
+    sep_rows = [(f"{s.truth} true, {s.rival} refitted", f"{s.z_paired:.3g}", f"{s.z:.3g}") for s in design.separations]
     ok = "ok" if r.right else "bad"
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>pendulum-rig: the next run</title>",
@@ -169,10 +169,10 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         _img("diagnosis-3/candidates.png", "candidates on three runs"),
         "<h2>2. The fourth run, designed</h2>",
         f"<p><code>rig design</code> proposes <b>{html.escape(design.description)}</b>: after each rival refits "
-        f"its parameters (at the cost the three runs charge for moving them), the smallest separation of the two "
-        f"is z = {r.separation_z:.3g} in units of the noise, against {r.reference_z:.3g} for "
-        f"{html.escape(design.reference_description)}.</p>",
-        _table(sep_rows, ["pair", "separation z"]),
+        f"its parameters (at the cost the three runs charge for moving them), the diagnosis's own held-out test "
+        f"would tell the two apart on this run at z = {r.held_out_z:.3g} (the smaller of the two ways round), "
+        f"against {r.reference_z:.3g} for {html.escape(design.reference_description)}.</p>",
+        _table(sep_rows, ["pair", "held-out z (the criterion)", "separation z (likelihood ratio)"]),
         _img("design.png", "the proposed profile, both models' predictions, the separations"),
         "<h2>3. Recorded, and diagnosed again</h2>",
         f"<p>On four runs the diagnosis <span class='{ok}'><b>{html.escape(_verdict(r.cause_after, r.ambiguous_after))}"

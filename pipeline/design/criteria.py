@@ -12,7 +12,9 @@ weigh by their length, as in a fit over all of them.
   motion + the predicted noise, B's squared residual exceeds A's by the
   leftover, give or take the noise's cross term; z is the leftover over that
   term's standard deviation (the noise's autocorrelation along the grid taken
-  into account), the separation in units of the noise.
+  into account), the separation in units of the noise; ``z_paired``: the
+  diagnosis's own held-out test (log losses over revolutions) on that one
+  predicted run, the criterion the design maximises.
 - :func:`precision`: the standard errors of target parameters after the
   new run: the covariance a fit over old and new runs would report
   (``pipeline.fit.least_squares.residual_covariance``, residual
@@ -30,7 +32,7 @@ from model.errors import RigError
 from model.params import Params
 from pipeline.data.runs import Run
 from pipeline.design.prediction import Prediction
-from pipeline.diagnosis.validation import revolution_sums
+from pipeline.diagnosis.validation import log_loss_z
 from pipeline.fit.config import FitConfig
 from pipeline.fit.least_squares import (forward_jacobian, integrated_autocorrelation, residual_covariance,
                                         standard_errors)
@@ -99,7 +101,8 @@ class Separation:
     leftover: float        # after the refit, rad
     noise: float           # the noise's own integral on the run, rad
     z: float               # the rival's expected excess over the truth on noisy data, over its noise sd
-    z_paired: float        # the diagnosis's paired z of that excess on one predicted noisy run
+    z_paired: float        # the diagnosis's held-out z of the truth over the rival on one predicted noisy run
+                           # (NaN: under four revolutions, which the diagnosis cannot use)
 
 
 def separation(truth: Prediction, truth_name: str, rival: OldInformation, config: FitConfig) -> Separation | None:
@@ -149,32 +152,22 @@ def _noise_vector(pred: Prediction, config: FitConfig) -> np.ndarray:
                            math.sqrt(config.w_omega) * w * (pred.measured.omega_f_rad_s - pred.clean.omega_f_rad_s)])
 
 
-BLOCKS_PER_TURN = 8   # blocks of an eighth of a crank turn: a run of a few turns has enough of them
-
-
 def paired_excess_z(left: np.ndarray, noise: np.ndarray, step_rad: float) -> float:
-    """z of the rival's excess over the truth on data = truth + noise, as the diagnosis's held-out z.
+    """z of the truth's improvement over the rival on data = truth + noise: the diagnosis's own held-out test.
 
-    Its standard error comes from the blocks' scatter, systematic part
-    included, so it saturates for a large, smooth excess (a few turns give a
-    few units of z however large the excess): reported beside the criterion,
-    as what the diagnosis would say of this run alone.
-
-    The rival's squared residual is (left - n)^2, the truth's n^2; their
-    difference at each grid point (phi and omega_f together) is summed over
-    blocks of 1/BLOCKS_PER_TURN turn, and z is the total over its standard
-    error, inflated by the blocks' integrated autocorrelation time
-    (``pipeline.diagnosis.validation.paired_z`` tests the logarithm of the losses, over revolutions).
+    The rival's squared residual at each grid point is (left - n)^2, the
+    truth's n^2 (phi and omega_f together, in the residual vector's weights);
+    ``pipeline.diagnosis.validation.log_loss_z`` then tests the log of their
+    ratio over crank revolutions, as the diagnosis does on a left-out run. It
+    saturates for a large, smooth excess (a few turns give a few units of z
+    however large the excess), and a run of fewer than four revolutions gives
+    nothing (NaN), as in the diagnosis: which is why the design maximises it.
     """
     half = left.size // 2
-    d = (left ** 2 - 2 * left * noise)
-    point = d[:half] + d[half:]
-    blocks = revolution_sums(point, step_rad * BLOCKS_PER_TURN)  # sums over 1/BLOCKS_PER_TURN of a turn
-    m = blocks.size
-    if m < 4:
-        return math.nan
-    se = math.sqrt(float(np.var(blocks, ddof=1)) * m * integrated_autocorrelation(blocks))
-    return float(blocks.sum()) / se if se > 0 else math.inf
+    rival = (left[:half] - noise[:half]) ** 2 + (left[half:] - noise[half:]) ** 2
+    truth = noise[:half] ** 2 + noise[half:] ** 2
+    z = log_loss_z(rival, truth, step_rad)
+    return math.nan if z is None else z
 
 
 @dataclass(frozen=True)

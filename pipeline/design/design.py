@@ -63,6 +63,18 @@ class Design:
         return min((s.z for s in self.separations), default=math.nan)
 
 
+def decisive_z(seps: Sequence[Separation]) -> float:
+    """The discrimination criterion: the smallest, over ordered (truth, rival) pairs, of the diagnosis's
+    held-out z on the predicted run (``Separation.z_paired``); FAILED if any pair has under four revolutions.
+
+    Not the likelihood-ratio separation ``z``: on the benchmark of docs/design.md, a designed run with z 9 to
+    1180 resolved 3 of 12 cases, one random step 4 of 12; the diagnosis decides by its held-out test, which
+    saturates for a large smooth excess and needs whole revolutions, and the design now maximises that.
+    """
+    zs = [s.z_paired for s in seps]
+    return FAILED if not zs or not all(math.isfinite(z) for z in zs) else min(zs)
+
+
 def reference_profile(runs: Sequence[Run], limits: Limits) -> tuple[VoltageProfile, str]:
     """One more step at the mean of the runs' final voltages (V), clipped to the limits: the plain next run."""
     finals = [r.profile.u_V[-1] for r in runs if abs(r.profile.u_V[-1]) > 0]
@@ -113,17 +125,16 @@ def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: 
 
     def score(profile):
         seps, _ = _separations(profile, infos, limits, config, noise)
-        return FAILED if seps is None else min(s.z for s in seps)
+        return FAILED if seps is None else decisive_z(seps)
 
     ref_profile, ref_words = reference_profile(runs, limits)
     ref_seps, _ = _separations(ref_profile, infos, limits, config, noise)
-    say(f"reference ({ref_words}): smallest separation z = "
-        f"{min(s.z for s in ref_seps) if ref_seps else math.nan:.3g}")
+    say(f"reference ({ref_words}): smallest held-out z = {decisive_z(ref_seps) if ref_seps else math.nan:.3g}")
     found = search(score, _families(families), limits, budget, say)
     seps, preds = _separations(found.profile, infos, limits, config, noise)
     return Design("discriminate", found.family.name, found.family.describe(np.array(found.z), limits),
                   found.profile, limits.duration_s, found.score, ref_words,
-                  min(s.z for s in ref_seps) if ref_seps else math.nan, separations=seps or (),
+                  decisive_z(ref_seps) if ref_seps else math.nan, separations=seps or (),
                   reference_separations=ref_seps or (), search=found, predictions=preds, noise=noise,
                   seconds=time.perf_counter() - t0)
 

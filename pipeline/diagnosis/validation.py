@@ -27,7 +27,7 @@ from pipeline.fit.config import FitConfig
 from pipeline.fit.least_squares import integrated_autocorrelation
 from pipeline.fit.objective import point_residuals
 
-__all__ = ["HeldOut", "predict", "revolution_sums", "paired_z", "run_gains", "held_out_objective",
+__all__ = ["HeldOut", "predict", "revolution_sums", "paired_z", "log_loss_z", "run_gains", "held_out_objective",
            "LeaveOneOut", "leave_one_out", "cut_where_parted", "MIN_REVOLUTIONS",
            "predictable_seconds", "GROWTH"]
 
@@ -90,16 +90,23 @@ def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
             if math.isfinite(ha.integral) != math.isfinite(hb.integral):
                 return (-math.inf, -math.inf) if math.isfinite(ha.integral) else (math.inf, 1.0)
             continue
-        sa = revolution_sums(ha.point_f, ha.exp.step_rad)
-        sb = revolution_sums(hb.point_f, hb.exp.step_rad)
-        tiny = np.finfo(float).tiny
-        d = np.log(np.maximum(sa, tiny)) - np.log(np.maximum(sb, tiny))
-        if len(d) < 4:
-            continue
-        zs.append(_one_sided_z(d))
+        z = log_loss_z(ha.point_f, hb.point_f, ha.exp.step_rad)
+        if z is not None:
+            zs.append(z)
     if not zs:
         return 0.0, gain
     return float(sum(zs) / math.sqrt(len(zs))), gain
+
+
+def log_loss_z(point_a: np.ndarray, point_b: np.ndarray, step_rad: float) -> float | None:
+    """One run's z of b's improvement over a (:func:`paired_z`'s test), from each model's squared residual at
+    each grid point (step ``step_rad``, rad); None if the run has fewer than four whole revolutions."""
+    sa = revolution_sums(point_a, step_rad)
+    sb = revolution_sums(point_b, step_rad)
+    if min(len(sa), len(sb)) < 4:
+        return None
+    tiny = np.finfo(float).tiny
+    return _one_sided_z(np.log(np.maximum(sa, tiny)) - np.log(np.maximum(sb, tiny)))
 
 
 def _one_sided_z(d: np.ndarray) -> float:

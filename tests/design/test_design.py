@@ -18,7 +18,7 @@ from pipeline.data.runs import prepare_run
 from pipeline.data.simulation import simulate_recording
 from pipeline.design import (FAMILIES, Limits, Model, design_precision, old_information, predict, separation,
                              slew_limited)
-from pipeline.design.criteria import absorbed_leftover, precision
+from pipeline.design.criteria import Separation, absorbed_leftover, precision
 from pipeline.design.prediction import noise_model
 from pipeline.fit.config import paper_fit_config
 from rig.cli import app
@@ -115,6 +115,31 @@ def test_a_rival_that_differs_only_in_a_fitted_parameter_refits_it_away(runs):
     pred_tilt = predict(lacking, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise)
     far = separation(pred_tilt, "tilted", old_information(runs, truth), CFG)
     assert far.leftover > 0.3 * far.raw and far.z > 10
+    # the criterion: the diagnosis's held-out test on a predicted run of some revolutions (3.4 in 8 s here:
+    # too few for it; at -9 V the motion turns chaotic: -10.8 V) tells the tilt from its absence, and the truth from itself not
+    assert math.isnan(same.z_paired) and pred.clean.length_rad < 8 * math.pi
+    longer = dict(profile=slew_limited([0.0], [-10.8], 4.0), duration_s=20.0, config=CFG, noise=noise)
+    same = separation(predict(P, **longer), "truth", old_information(runs, truth), CFG)
+    far = separation(predict(lacking, **longer), "tilted", old_information(runs, truth), CFG)
+    assert far.z_paired > 3.09 and abs(same.z_paired) < 3.09, (far.z_paired, same.z_paired)
+
+
+def test_a_run_the_diagnosis_cannot_test_scores_as_failed():
+    # under four crank revolutions the held-out test has nothing to say, whatever the leftover
+    from pipeline.design.criteria import paired_excess_z
+    from pipeline.design.design import decisive_z
+    from pipeline.design.profile_search import FAILED
+
+    step = 2 * math.pi / 64
+    rng = np.random.default_rng(0)
+    noise = 1e-3 * rng.standard_normal(2 * 64 * 3)          # three revolutions, phi then omega_f
+    assert math.isnan(paired_excess_z(np.full(noise.size, 1.0), noise, step))
+    noise = 1e-3 * rng.standard_normal(2 * 64 * 12)         # twelve revolutions
+    assert paired_excess_z(np.full(noise.size, 1e-2), noise, step) > 3.09
+    assert abs(paired_excess_z(np.zeros(noise.size), noise, step)) < 3.09
+    sep = lambda z: Separation("a", "b", 1.0, 1.0, 1.0, 100.0, z)  # noqa: E731
+    assert decisive_z([sep(5.0), sep(2.0)]) == 2.0
+    assert decisive_z([sep(5.0), sep(math.nan)]) == FAILED
 
 
 def test_the_predicted_standard_error_is_the_one_the_recorded_run_gives(runs):
