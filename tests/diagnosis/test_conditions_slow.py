@@ -150,3 +150,26 @@ def test_no_hidden_effect_names_no_cause_on_runs_of_other_kinds_from_csv(tmp_pat
     rep = _imported(tmp_path, paper_params(), CONDITIONS[condition])
     assert rep["cause"] is None and rep["causes"] == [], (rep["cause"], rep["causes"])
     assert rep["unexplained"] is False
+
+
+def test_the_order_of_the_files_does_not_change_the_answer(tmp_path):
+    """Null runs of the second set (a sine sweep through the chaotic band among them), diagnosed as given and
+    in reverse order: the same answer, and the refitted model's F_O alike within the noise's own scatter.
+    (Before the cut at the horizon of a run that does not part, the two orders gave F_O 5e-7 and 2.8e-3.)"""
+    runner = CliRunner()
+    h5 = []
+    for csv in csv_runs(tmp_path, paper_params(), CONDITIONS["sine-4096-500Hz"]):
+        out = csv.with_suffix(".h5")
+        assert runner.invoke(app, ["import", str(csv), str(out)]).exit_code == 0
+        h5.append(str(out))
+    reports = []
+    for tag, order in (("given", h5), ("reversed", h5[::-1])):
+        r = runner.invoke(app, ["diagnose", *order, "--out", str(tmp_path / tag)])
+        assert r.exit_code == 0, r.output
+        reports.append(json.loads((tmp_path / tag / "report.json").read_text()))
+    a, b = reports
+    print({k: (a[k], b[k]) for k in ("cause", "unexplained", "baseline_fit_objective", "noise_objective_sd")})
+    assert (a["cause"], a["ambiguous"], a["unexplained"]) == (b["cause"], b["ambiguous"], b["unexplained"])
+    assert [c["name"] for c in a["causes"]] == [c["name"] for c in b["causes"]]
+    sd = max(a["noise_objective_sd"], b["noise_objective_sd"])
+    assert abs(a["baseline_fit_objective"] - b["baseline_fit_objective"]) < 3 * sd
