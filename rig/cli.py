@@ -545,7 +545,7 @@ def design_cmd(
     from pipeline.data.reports import write_json
     from pipeline.data.runs import load_runs
     from pipeline.design import (Limits, Model, competitors_from_report, design_discrimination, design_json,
-                                 design_precision, profile_toml, undetermined)
+                                 design_precision, pooled_need, profile_toml, undetermined)
     from pipeline.design.plots import plot_design
     from rig.config import load_rig_config
     from rig.config_lookup import find_rig_config
@@ -570,6 +570,7 @@ def design_cmd(
     names = [f.strip() for f in families.split(",")] if families else None
     t0 = time.perf_counter()
     progress = lambda text: say(f"[{_duration(time.perf_counter() - t0)}] {text}")  # noqa: E731
+    extra = {}
     if report is not None:
         data = read_json(report, "diagnosis report")
         models = competitors_from_report(data, start, cfg, str(report))
@@ -582,6 +583,14 @@ def design_cmd(
             say(f"  {s.truth} true, {s.rival} refitted: the diagnosis's held-out z on this run {s.z_paired:.3g} "
                 f"(F_O integral {s.leftover:.3g} rad left of {s.raw:.3g} before its refit; the noise's "
                 f"{s.noise:.3g} rad; separation z {s.z:.3g})")
+        z_crit = float((data.get("rounds") or [{}])[-1].get("z_critical", data.get("z_critical", 3.09)))
+        need, enough_s = pooled_need(result.score, len(recordings), z_crit, duration)
+        extra = {"pooled_need_z": need, "pooled_need_duration_s": enough_s}
+        if result.score < need:
+            say(f"  expect it not to settle the question alone: pooled with the {len(recordings)} runs the "
+                f"diagnosis needs about z = {need:.3g} from this run (z_crit {z_crit:.2f} x sqrt "
+                f"{len(recordings) + 1}); this profile would reach it in about {enough_s:.0f} s "
+                f"(--duration), if the runs so far add nothing")
     else:
         model = Model("fitted", start, cfg)
         if target is not None:
@@ -604,7 +613,7 @@ def design_cmd(
     say(f"wrote {out} (rig acquire --profile {out} --duration {duration:g})")
     save_figure(plot_design(result), plot, force)
     say(f"wrote {plot}")
-    write_json(json_path, {**design_json(result), "runs": [str(p) for p in runs],
+    write_json(json_path, {**design_json(result), **extra, "runs": [str(p) for p in runs],
                            "rig_config": str(choice.path)}, force)
     say(f"wrote {json_path} ({_duration(time.perf_counter() - t0)})")
 

@@ -22,7 +22,7 @@ _WHERE = {
                  "precision"),
     "profile_search": ("search", "SearchResult", "Tried"),
     "design": ("Design", "design_discrimination", "design_precision", "reference_profile", "design_json",
-               "profile_toml", "competitors_from_report", "undetermined"),
+               "profile_toml", "competitors_from_report", "undetermined", "pooled_need", "decisive_z"),
     "plots": ("plot_design",),
 }
 

@@ -32,8 +32,8 @@ from pipeline.design.prediction import NoiseModel, noise_model, predict
 from pipeline.design.profile_search import FAILED, SearchResult, search
 from pipeline.fit.config import FitConfig
 
-__all__ = ["Design", "design_discrimination", "design_precision", "reference_profile", "design_json",
-           "profile_toml", "competitors_from_report", "undetermined"]
+__all__ = ["Design", "design_discrimination", "design_precision", "reference_profile", "design_json", "pooled_need",
+           "decisive_z", "profile_toml", "competitors_from_report", "undetermined"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,6 +202,22 @@ def profile_toml(design: Design, header: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+def pooled_need(score: float, n_runs: int, z_crit: float, duration_s: float) -> tuple[float, float]:
+    """(z the new run needs alone, duration in s at which the design's profile would reach it).
+
+    The diagnosis pools its runs' held-out z by Stouffer's rule, so on
+    ``n_runs`` + 1 runs one run adding to runs that add nothing must give
+    z_crit sqrt(n_runs + 1) alone; a consistent difference's z grows as the
+    square root of the revolutions, so the duration scales as (need /
+    score)^2. Both are estimates: the old runs may add something, and a
+    longer run of a profile is not the same profile.
+    """
+    need = z_crit * math.sqrt(n_runs + 1)
+    if not (math.isfinite(score) and score > 0):
+        return need, math.inf
+    return need, duration_s * max(1.0, (need / score) ** 2)
+
+
 def _sep_json(s: Separation) -> dict:
     return dict(truth=s.truth, rival=s.rival, raw_rad=s.raw, leftover_rad=s.leftover, noise_rad=s.noise, z=s.z,
                 z_paired=s.z_paired)
@@ -221,8 +237,9 @@ def design_json(design: Design) -> dict:
                reference_score=design.reference_score, seconds=round(design.seconds, 1),
                profile=dict(t_s=list(design.profile.t_s), u_V=list(design.profile.u_V)))
     if design.goal == "discriminate":
-        out["score_means"] = ("the smallest separation z over (truth, rival) pairs: the refitted rival's excess over "
-                              "the truth on the predicted noisy run, over the noise's standard deviation of it")
+        out["score_means"] = ("the smallest, over (truth, rival) pairs, of the diagnosis's held-out z of the truth "
+                              "over the refitted rival on the predicted noisy run (z_paired; z is the likelihood-"
+                              "ratio separation, for reference)")
         out["separations"] = [_sep_json(s) for s in design.separations]
         out["reference_separations"] = [_sep_json(s) for s in design.reference_separations]
     else:

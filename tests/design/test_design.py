@@ -199,3 +199,32 @@ def test_rig_design_proposes_a_run_for_a_parameter_and_refuses_bad_input(tmp_pat
                                    "--out", str(tmp_path / "c.toml")])
     assert bad.exit_code == 2 and "bad.json" in bad.output and "JSON" in bad.output
     assert not (tmp_path / "c.toml").exists()
+
+
+def test_rig_design_tells_two_candidates_apart_from_a_report_and_says_what_the_pooled_diagnosis_needs(tmp_path):
+    # the smallest report rig design reads: the last round's tie and each candidate's fitted values
+    paths = [write_recording(tmp_path / f"r{u}.h5", rec) for u, rec in zip(U0, noisy_runs(P, 6.0, seed=5))]
+    report = {"rounds": [{"base_effects": [], "ambiguous": ["air-drag", "pivot-stribeck"], "z_critical": 3.4,
+                          "candidates": [{"name": "air-drag", "gain": 0.1, "params": {"c_a": 2e-6, "r_a": 0.1}},
+                                         {"name": "pivot-stribeck", "gain": 0.1,
+                                          "params": {"M_st": 2e-3, "v_st": 1.0}}]}]}
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    out = tmp_path / "next.toml"
+    r = CliRunner().invoke(app, ["design", *map(str, paths), "--report", str(tmp_path / "report.json"),
+                                 "--duration", "6", "--families", "step", "--budget", "3", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    d = json.loads(out.with_suffix(".json").read_text())
+    assert d["goal"] == "discriminate" and {s["rival"] for s in d["separations"]} == {"air-drag", "pivot-stribeck"}
+    assert d["score"] == pytest.approx(min(s["z_paired"] for s in d["separations"]))
+    assert d["pooled_need_z"] == pytest.approx(3.4 * 2.0)   # four runs pooled by Stouffer's rule
+    if d["score"] < d["pooled_need_z"]:
+        assert "expect it not to settle" in r.output
+        assert d["pooled_need_duration_s"] == pytest.approx(6.0 * (6.8 / d["score"]) ** 2, rel=1e-6)
+
+
+def test_the_pooled_need_scales_with_the_runs_and_the_duration_with_its_square():
+    from pipeline.design import pooled_need
+
+    assert pooled_need(10.0, 3, 3.0, 8.0) == pytest.approx((6.0, 8.0))      # enough already: the same duration
+    assert pooled_need(3.0, 3, 3.0, 8.0) == pytest.approx((6.0, 32.0))      # half the z: four times the seconds
+    assert pooled_need(float("nan"), 8, 3.0, 8.0) == (9.0, math.inf)
