@@ -18,7 +18,7 @@ It prints one line per case and the share resolved correctly by each, and
 writes every case to ``--out`` (JSON lines) as it goes, so a stopped run keeps
 what it did. Usage::
 
-    python benchmarks/bench_design.py [--duration 20] [--cases 11] [--out bench_design.jsonl]
+    python benchmarks/bench_design.py [--duration 20] [--fourth-duration 24] [--cases 11] [--out bench_design.jsonl]
 """
 from __future__ import annotations
 
@@ -39,7 +39,8 @@ from model.params import paper_params  # noqa: E402
 from model.voltage import VoltageProfile  # noqa: E402
 from pipeline.data.runs import prepare_run  # noqa: E402
 from pipeline.data.simulation import simulate_recording  # noqa: E402
-from pipeline.design import Limits, competitors_from_report, design_discrimination, slew_limited  # noqa: E402
+from pipeline.design import (Limits, competitors_from_report, design_discrimination, pooled_need,  # noqa: E402
+                             slew_limited)
 from pipeline.design.prediction import PAPER_START  # noqa: E402
 from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose  # noqa: E402
 from pipeline.diagnosis.report import report_json  # noqa: E402
@@ -91,9 +92,13 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0, help="the first case (to go on after a stop)")
     ap.add_argument("--scale", type=float, default=1.0, help="every hidden headline magnitude times this")
     ap.add_argument("--budget", type=int, default=10, help="profiles per family in the design")
+    ap.add_argument("--fourth-duration", type=float, default=None,
+                    help="length of the fourth run, designed and random alike, s (default: --duration); "
+                         "rig design estimates what the pooled diagnosis needs")
     ap.add_argument("--out", type=Path, default=Path("bench_design.jsonl"))
     args = ap.parse_args(argv)
-    limits = Limits(-12.0, 12.0, 4.0, args.duration, -1.0)
+    fourth_s = args.fourth_duration or args.duration
+    limits = Limits(-12.0, 12.0, 4.0, fourth_s, -1.0)
     tally = dict(cases=0, designed=0, random=0)
     with args.out.open("a", encoding="utf-8") as log:
         for k, (effect, values, rival) in list(enumerate(CASES))[args.start: args.cases]:
@@ -118,16 +123,19 @@ def main(argv=None) -> int:
                 u_random = float(rng.uniform(-12.0, -limits.u_floor_V))
                 fourth = {"designed": d.profile, "random": slew_limited([0.0], [u_random], limits.slew_V_per_s)}
                 for name, prof in fourth.items():
-                    new = record(truth, prof, args.duration, rng, name)
+                    new = record(truth, prof, fourth_s, rng, name)
                     again = diagnose(runs + [new], P, CFG, settings)
                     row[f"{name}_cause"] = again.cause
                     row[f"{name}_ambiguous"] = list(again.ambiguous)
                     right = again.cause == effect
                     tally[name] += int(right)
-                row.update(design=d.description, design_z=d.score, reference_z=d.reference_score,
+                need_z, need_s = pooled_need(d.score, len(runs), first.z_critical, fourth_s)
+                row.update(design=d.description, design_z=d.score, reference_z=d.reference_score, fourth_s=fourth_s,
+                           pooled_need_z=need_z, pooled_need_s=need_s,
                            random_V=u_random, design_seconds=round(d.seconds, 1))
                 state = "tie" if first.ambiguous else "nothing named"
-                print(f"{effect} {values} vs {rival}: {state}; designed ({d.description}, z {d.score:.3g}) -> "
+                print(f"{effect} {values} vs {rival}: {state}; designed ({d.description}, z {d.score:.3g}, "
+                      f"the pooled need {need_z:.3g}: about {need_s:.0f} s) -> "
                       f"{row['designed_cause']}; random step {u_random:.2f} V -> {row['random_cause']}", flush=True)
             row["seconds"] = round(time.perf_counter() - t0, 1)
             log.write(json.dumps(row) + "\n")

@@ -12,7 +12,7 @@ Prints the wall time, the CPU time (CPU / wall = cores obtained: the machine
 is shared, so the load average is printed too), the simulated seconds per wall
 second, and where the time goes (the simulator against the classifier).
 
-    python benchmarks/bench_sweep.py [--out DIR] [--processes] [--dask] [--no-sequential] [--transient-rtol 1e-7]
+    python benchmarks/bench_sweep.py [--out DIR] [--processes] [--dask] [--no-sequential]
 
 With --out the parallel sweep is written to DIR (sweep-up.h5, sweep-up.csv).
 """
@@ -71,9 +71,6 @@ def main():
     ap.add_argument("--processes", action="store_true", help="also time a process pool")
     ap.add_argument("--dask", action="store_true", help="also time a local Dask cluster")
     ap.add_argument("--no-sequential", action="store_true", help="skip the sequential baseline")
-    ap.add_argument("--transient-rtol", type=float, default=None,
-                    help="also time the parallel sweep with the transients at this tolerance (the kept revolutions "
-                         "at the default), against the parallel sweep at the default, in this run")
     args = ap.parse_args()
     p = paper_params()
     simulate(p, -9.0, t_span=(0.0, 1.0), rate_hz=0)       # compile / load the cache first
@@ -89,14 +86,6 @@ def main():
         args.out.mkdir(parents=True, exist_ok=True)
         write_sweep(args.out / "sweep-up.h5", par, force=True)
         write_table_csv(args.out / "sweep-up.csv", par.table(), force=True)
-    if args.transient_rtol is not None:
-        loose = replace(SETTINGS, transient_rtol=args.transient_rtol)
-        lo, t_lo, _ = timed(f"loose {args.transient_rtol:g}", lambda: sweep(p, loose))
-        print(f"transients at {args.transient_rtol:g}: {t_lo / t_par:.3f} of the parallel sweep's time")
-        differ = [f"{a.u0_V:g} V ({a.kind} {a.period or ''} / {b.kind} {b.period or ''})"
-                  for a, b in zip(par.points, lo.points) if (a.kind, a.period) != (b.kind, b.period)]
-        print(f"class and period agree at {n - len(differ)} of {n} voltages; default / loose transients "
-              f"differ at: {', '.join(differ) or 'none'}")
     if args.processes:
         from concurrent.futures import ProcessPoolExecutor
 

@@ -90,7 +90,6 @@ class SweepSettings:
     n_max: int = 16
     rtol: float = DEFAULT_RTOL
     atol: float = DEFAULT_ATOL
-    transient_rtol: float | None = None   # of the transients alone (None: rtol, atol); docs/speed.md
 
     def __post_init__(self):
         for name in ("start_V", "stop_V", "step_V", "transient_s", "start_transient_s", "confirm_s"):
@@ -111,10 +110,6 @@ class SweepSettings:
         if int(self.overlap_points) < 1:
             raise RigError(f"must be at least 1: the joins are checked on the overlap, got "
                            f"{self.overlap_points!r}", field="overlap_points")
-        if self.transient_rtol is not None and not (isinstance(self.transient_rtol, (int, float))
-                                                    and 0 < self.transient_rtol < 1e-2):
-            raise RigError(f"must be a tolerance between 0 and 1e-2 (or None), got {self.transient_rtol!r}",
-                           field="transient_rtol")
         n = abs(self.stop_V - self.start_V) / self.step_V
         if n > 1e6:
             raise RigError(f"{n:.3g} steps; refusing more than a million", field="step_V")
@@ -268,7 +263,6 @@ class _Segment:
     n_max: int
     rtol: float
     atol: float
-    transient_rtol: float | None
 
 
 def _plan(line: int, params: Params, s: SweepSettings) -> list[_Segment]:
@@ -283,7 +277,7 @@ def _plan(line: int, params: Params, s: SweepSettings) -> list[_Segment]:
         w = 0 if a == 0 else min(int(s.overlap_points), a)
         out.append(_Segment(line, index, mapping, tuple(float(u) for u in grid[a - w:b]), w, y0, True,
                             float(s.transient_s), float(s.start_transient_s), int(s.revolutions), int(s.seed), int(s.n_max),
-                            float(s.rtol), float(s.atol), s.transient_rtol))
+                            float(s.rtol), float(s.atol)))
     return out
 
 
@@ -306,7 +300,7 @@ def _run_segment(task: _Segment, on_point=None) -> _SegmentResult:
     for j, u0 in enumerate(task.u0_V):
         transient = task.start_transient_s if (j == 0 and task.from_start) else task.transient_s
         s = settle(params, u0, y, transient_s=transient, revolutions=task.revolutions,
-                   rtol=task.rtol, atol=task.atol, transient_rtol=task.transient_rtol)
+                   rtol=task.rtol, atol=task.atol)
         state = classify_steady_state(s.sections, seed=task.seed, n_max=task.n_max)
         points.append(SweepPoint(float(u0), state.kind, state.period, float(state.K),
                                  float(state.confidence), state.reason,

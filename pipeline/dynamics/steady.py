@@ -83,12 +83,9 @@ def _revolution_time(sec: Sections, y, u0_V, t_end_s) -> float:
 
 def settle(params: Params, u0_V: float, y0=None, *, transient_s: float = SWEEP_TRANSIENT_S,
            revolutions: int = REVOLUTIONS, rtol: float = DEFAULT_RTOL,
-           atol: float = DEFAULT_ATOL, transient_rtol: float | None = None) -> Settled:
+           atol: float = DEFAULT_ATOL) -> Settled:
     """Run ``transient_s`` seconds at ``u0_V`` from ``y0`` (None: the paper's state), then keep
     the section points of the next ``revolutions`` crank revolutions.
-
-    ``transient_rtol``: the tolerance (relative and absolute) of the transient alone (None: ``rtol`` and
-    ``atol``); the revolutions kept are always integrated at ``rtol``/``atol``.
 
     Sections only (``rate_hz=0``): the fast path of the simulator. The time
     origin is the voltage step, t = 0. Raises RigError if the crank does not turn.
@@ -100,8 +97,7 @@ def settle(params: Params, u0_V: float, y0=None, *, transient_s: float = SWEEP_T
     revolutions = int(revolutions)
     t, y, nsteps, t_rev = 0.0, y0, 0, None
     if transient_s > 0:
-        tr = (rtol, atol) if transient_rtol is None else (transient_rtol, transient_rtol)
-        res = _run(params, u0_V, y, 0.0, transient_s, *tr)
+        res = _run(params, u0_V, y, 0.0, transient_s, rtol, atol)
         t, y, nsteps = transient_s, res.y_final, res.nsteps
         t_rev = _revolution_time(res.sections, y, u0_V, t)
     parts, have = [], 0
