@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -71,10 +70,11 @@ def test_rig_demo_with_the_whole_catalogue_finds_a_hidden_guide_tilt(tmp_path):
 @pytest.mark.slow  # two diagnoses, two designs, five acquisitions: some ten minutes on two cores
 @pytest.mark.xfail(strict=False, reason=(
     "known (issue 12, 2026-12-22): with the head-to-head rule the three-run diagnosis already names the hidden "
-    "pivot-stribeck (z 8.8; the demo's case is no longer ambiguous), and on four runs with the designed run (a ramp "
-    "to -12 V) the refitted paper's model fits all runs 1000 times worse than the noise and nothing is named "
-    "(Stribeck z 2.6); the I_b refit over four runs gives a standard error 14 times the predicted one; "
-    "docs/design.md"))
+    "pivot-stribeck (z 8.8; the demo's case is no longer ambiguous), and on four runs nothing is named. Found "
+    "since: at 10-20 x real time the recorded command times lead the ones the simulated supply applied by the "
+    "host's read interval and the supply's serial time times the speed (0.07-0.40 s of device time at 20 x), "
+    "which the diagnosis fits as an armature time constant of 40-46 ms (fit gain z 17,000); tried with M_st "
+    "4e-4 and a 60 s designed run: three runs left it open, four did not settle it (docs/design.md)"))
 def test_rig_demo_design_closes_the_loop(tmp_path):
     out = tmp_path / "design"
     result = CliRunner().invoke(app, ["demo", "--design", "--duration", "12", "--speed", "20", "--out", str(out)])
@@ -85,13 +85,16 @@ def test_rig_demo_design_closes_the_loop(tmp_path):
     from model.voltage import load_profile
     from pipeline.data.recording import read_recording
 
-    # the designed run is what rig acquire recorded: its voltage reaches the proposed profile's levels (when,
-    # in device time, depends on how often the host's loop turns at 20 x real time on a loaded machine)
+    # the designed run is what rig acquire recorded: its voltage stays within the proposed profile's range and
+    # reaches its extremes (when, in device time, and which knots of a sine or ramp the host sets exactly,
+    # depends on how often its loop turns at 20 x real time on a loaded machine; the extremes of a sine are
+    # flat, so a tick off them is a fraction of a volt)
     designed = read_recording(out / "run-designed.h5")
     prof = load_profile(out / "next.toml")
-    recorded = np.unique(designed.voltage_V)
-    for level in {u for u in prof.u_V if u != 0.0}:
-        assert np.min(np.abs(recorded - level)) <= 1e-3, level  # the supply takes millivolts
+    driven = designed.voltage_V[designed.voltage_V != 0.0]
+    lo, hi = min(prof.u_V[1:]), max(prof.u_V[1:])
+    assert lo - 1e-3 <= driven.min() <= lo + 0.3 and hi - 0.3 <= driven.max() <= hi + 1e-3, (lo, hi)
+    assert designed.time_s[-1] > 0.9 * float(prof.t_s[-1])   # recorded for as long as designed
     four = json.loads((out / "diagnosis-4" / "report.json").read_text())
     assert four["cause"] == "pivot-stribeck", result.output
     assert "right" in result.output
