@@ -57,11 +57,6 @@ class Design:
     noise: NoiseModel | None = None
     seconds: float = 0.0
 
-    @property
-    def min_z(self) -> float:
-        """The smallest separation z of any pair, in units of the noise (discriminate)."""
-        return min((s.z for s in self.separations), default=math.nan)
-
 
 def decisive_z(seps: Sequence[Separation]) -> float:
     """The discrimination criterion: the smallest, over ordered (truth, rival) pairs, of the diagnosis's

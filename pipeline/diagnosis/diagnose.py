@@ -652,9 +652,9 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
             notes.extend(stepped)
             if withdrawn:
                 causes = [c for c in causes if c.name not in withdrawn]
-                notes.append(f"{' and '.join(withdrawn)} withdrawn: the terms found take its place (the nearest "
-                             "catalogue effect to a law outside the catalogue); the terms' held-out gain is then "
-                             "over the paper's model")
+                notes.append("the terms found take the place of " + " and ".join(withdrawn) + " (the nearest "
+                             "catalogue effect to a law outside the catalogue); their held-out gain is then over "
+                             "the paper's model")
         if discovery.accepted:
             extended, model_loo = discovery.fit.params, discovery.loo
             ext_rm = tuple(remeasure(r, config, extended) for r in runs)

@@ -100,10 +100,10 @@ def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
 
 def log_loss_z(point_a: np.ndarray, point_b: np.ndarray, step_rad: float) -> float | None:
     """One run's z of b's improvement over a (:func:`paired_z`'s test), from each model's squared residual at
-    each grid point (step ``step_rad``, rad); None if the run has fewer than four whole revolutions."""
+    each grid point (step ``step_rad``, rad); None if the run has fewer than MIN_REVOLUTIONS whole revolutions."""
     sa = revolution_sums(point_a, step_rad)
     sb = revolution_sums(point_b, step_rad)
-    if min(len(sa), len(sb)) < 4:
+    if min(len(sa), len(sb)) < MIN_REVOLUTIONS:
         return None
     tiny = np.finfo(float).tiny
     return _one_sided_z(np.log(np.maximum(sa, tiny)) - np.log(np.maximum(sb, tiny)))
