@@ -531,7 +531,9 @@ class _Run:
             if now - self.last_frame_host > acq.stall_timeout_s:
                 return "disconnected", (f"the stream stalled: no frames for {acq.stall_timeout_s:g} s"
                                         f" (encoder.port {self.cfg.encoder.port})")
-            self._follow_profile(now)
+            # a fresh host time: _take's writes (the HDF5 file's creation among them) would date the
+            # command early by their duration, times the speed on a simulated rig
+            self._follow_profile(time.monotonic())
             if now >= next_check:
                 self.supply.check_errors()
                 next_check = now + acq.supply_check_interval_s

@@ -266,6 +266,36 @@ def test_a_host_that_reads_late_still_times_its_commands_by_the_device(tmp_path)
     assert_commands_timed(ct[:-1], cu[:-1], sim, device_times(rec, sim))  # the last, 0 V, is the shutdown's
 
 
+def test_a_command_is_timed_after_the_writes_that_came_before_it(tmp_path, monkeypatch):
+    # the samples that bring the second step (at 1.5 s of the recording) take 0.2 s of host time to
+    # write (a slow disk): a command timed by the host time of their read, before the write, would be
+    # logged 0.2 s x speed = 0.8 s of device time before it was sent (so until 2026-12-22; at 20 x real
+    # time a diagnosis took such a lag for an armature inductance)
+    import pipeline.data.recording as recording
+
+    append, slowed = recording.RecordingWriter.append, []
+
+    def slow_append(self, **samples):
+        if not slowed and samples["time_s"][-1] >= 1.5:
+            slowed.append(True)
+            time.sleep(0.2)
+        return append(self, **samples)
+
+    monkeypatch.setattr(recording.RecordingWriter, "append", slow_append)
+    with sim_rig(speed=4.0) as sim:
+        result = acquire(rig_cfg(sim), VoltageProfile.steps([0.0, 1.0], [-2.0, -4.0]), 2.0, tmp_path / "run.h5",
+                         clock_ratio=sim.speed)
+        assert result.status == "complete", result.message
+    assert slowed
+    rec = read_recording(result.path)
+    applied = VoltageProfile.from_json(rec.meta.voltage_profile)
+    ct, cu = np.array(applied.t_s[::2]), np.array(applied.u_V[::2])
+    first = np.flatnonzero(cu < -2.0)[0]  # the first command of the second step
+    t_applied = max(t for t, v in sim.voltage_log if v == cu[first]) - device_times(rec, sim)[0]
+    # what is left is the engine's pass and the read; one descheduling of the host (0.1 s) allowed
+    assert -0.005 < t_applied - ct[first] < 2 * sim.block_s + 0.1 * sim.speed, (ct[first], t_applied)
+
+
 # ------------------------------------------------------------------ faults
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -91,7 +92,9 @@ def test_rig_demo_design_closes_the_loop(tmp_path):
     # flat, so a tick off them is a fraction of a volt)
     designed = read_recording(out / "run-designed.h5")
     prof = load_profile(out / "next.toml")
-    driven = designed.voltage_V[designed.voltage_V != 0.0]
+    # from where the slew from 0 V reaches the profile's first level (the ramp in is the supply's, not the design's)
+    start = int(np.argmax(np.abs(designed.voltage_V - prof.u_V[0]) < 0.3))
+    driven = designed.voltage_V[start:][designed.voltage_V[start:] != 0.0]
     lo, hi = min(prof.u_V[1:]), max(prof.u_V[1:])
     assert lo - 1e-3 <= driven.min() <= lo + 0.3 and hi - 0.3 <= driven.max() <= hi + 1e-3, (lo, hi)
     assert designed.time_s[-1] > 0.9 * float(prof.t_s[-1])   # recorded for as long as designed
