@@ -639,6 +639,9 @@ class _Run:
 
     def _follow_profile(self, host_s: float) -> None:
         """Move the setpoint toward the profile, at most slew_V_per_s, at most every MIN_COMMAND_INTERVAL_S."""
+        newest = self.enc.newest_frame()
+        if newest is not None:  # frames still in the queue, read on time while this loop wrote (at 20 x
+            self.clock.update(*newest)  # real time, the first command came 0.35 s of device time late)
         t = self.clock.now(host_s)
         if t is None:
             return  # no frame yet: nothing to time the profile by

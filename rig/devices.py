@@ -114,6 +114,7 @@ class EncoderDevice:
         self._replies: queue.Queue = queue.Queue()
         self._chunks: queue.Queue = queue.Queue()
         self._error: DeviceError | None = None
+        self._newest: tuple[float, float] | None = None  # (host s, device s) of the newest frame read
 
     # ------------------------------------------------------------ open and close
 
@@ -123,7 +124,7 @@ class EncoderDevice:
             raise DeviceError("the device is already open", path=self.cfg.port)
         self._ser = open_port(self.cfg.port, self.cfg.baud, self.read_interval_s)
         self._closing.clear()
-        self._replies, self._chunks, self._error = queue.Queue(), queue.Queue(), None
+        self._replies, self._chunks, self._error, self._newest = queue.Queue(), queue.Queue(), None, None
         self._parser, self._streaming, self.info = FrameParser(tick_hz=1.0, first_seq=None), False, None
         self._thread = threading.Thread(target=self._reader, name=f"encoder-reader {self.cfg.port}", daemon=True)
         self._thread.start()
@@ -235,6 +236,13 @@ class EncoderDevice:
             raise item
         return item
 
+    def newest_frame(self) -> tuple[float, float] | None:
+        """(host time s, device time s) of the newest frame read, queued or not; None before one.
+
+        For timing commands: the caller may be behind the queue (writing what it took).
+        """
+        return self._newest
+
     # ------------------------------------------------------------ internals
 
     def _handshake(self) -> tuple[tuple[int, int], str]:
@@ -327,6 +335,8 @@ class EncoderDevice:
         # The chunk first: when a caller sees a reply (STOP's OK), its chunk is queued.
         if streaming:
             self._chunks.put(Chunk(now, data, frames))
+            if len(frames):
+                self._newest = (now, float(frames.t_s[-1]))
         for msg in frames.messages:
             self._replies.put(msg)
 
