@@ -570,9 +570,11 @@ TERMS: tuple[Term, ...] = (
     Term("p_thd", "phi", "theta_dot", "N m s", 1e-5),
 )
 """The discovery library. xi = (x_s - b) / a is the slider's position from the middle of its stroke
-(dimensionless, about -1 to 1), x_dot its speed and sgn(x_dot) = (2/pi) arctan(x_dot / X_DOT_SMOOTH_M_S)
-a smoothed sign; a F sgn(x_dot) xi^k is the torque on the crank of a friction force of 1 N xi^k
-against the slider's motion (a guide that drags more at one end). Terms the paper's fitted parameters
+(dimensionless, about -1 to 1), x_dot its speed and sgn(x_dot) = z / sqrt(1 + z^2), z = x_dot / X_DOT_SMOOTH_M_S,
+a smoothed sign (algebraic, not the paper's arctan: within 0.5 % of +-1 at ten widths where the arctan
+is 6 % short; a sharp friction along the guide was fitted 1.7 % large with the arctan, and the 1 % of its
+torque left over was taken by other terms). a F sgn(x_dot) xi^k is the torque on the crank of a friction
+force of 1 N xi^k against the slider's motion (a guide that drags more at one end). Terms the paper's fitted parameters
 already are (u: K_M, theta_dot: C_O, phi_dot: c_B, sin(phi): m g r) are left out: a term must add what
 the model cannot do by refitting. Seventeen, because the force term gets each coefficient as an
 argument and CPython passes a call of more than 30 arguments as *args, which numba cannot inline."""
@@ -585,7 +587,8 @@ X_DOT_SMOOTH_M_S = 0.01
 @njit(**_JIT, inline='always')
 def term_values(thd, phd, s, c, sph, cph, G, F, a, b, u):
     """Every term of :data:`TERMS` at one state, in that order (units: TERMS)."""
-    sg = TWO_OVER_PI * math.atan((-a * F * thd) / X_DOT_SMOOTH_M_S)
+    z = (-a * F * thd) / X_DOT_SMOOTH_M_S
+    sg = z / math.sqrt(1.0 + z * z)
     xi = c + (b / a) * (1.0 / G - 1.0)
     aFs = a * F * sg
     return (1.0, s, c, 2.0 * s * c, c * c - s * s, thd * abs(thd), u * s, u * c, u * u * u, aFs * xi, aFs * xi * xi,

@@ -161,7 +161,8 @@ def test_a_guide_that_drags_more_at_one_end_is_found_as_friction_along_the_guide
     assert "t_xi_sgn" in keys and len(keys) <= 3
     ft = sel.terms[keys.index("t_xi_sgn")]
     assert ft.coefficient == pytest.approx(0.2, rel=0.1) and ft.z > sel.z_critical
-    assert ft.describe().startswith("a torque of (2.") and ft.describe().endswith("xi on the crank")
+    assert ft.describe().startswith(f"a torque of ({ft.coefficient / 0.1:.2f} +- ") and ft.describe().endswith(
+        "e-01 N * a F sgn(x_dot) xi on the crank")
 
 
 def test_a_motor_that_saturates_is_found_as_a_torque_that_grows_slower_than_the_voltage():
@@ -220,16 +221,8 @@ _MOTOR_KNOWN = pytest.mark.xfail(strict=False, reason=(
     "noise. It needs more voltages or a ramp"))
 
 
-_FRICTION_KNOWN = pytest.mark.xfail(strict=False, reason=(
-    "known (issue 11, 2026-12-22): with the held-out z on log losses, crank-imbalance (z 8.7, 27 % held-out "
-    "gain) is named before the discovery finds the friction (0.203 N) and a cos(theta) term against the "
-    "imbalance, and the imbalance is not withdrawn: beside those terms it still gains 5.9 noise SD in the fit and "
-    "predicts the held-out runs better at z 7.2 (the backward step's tests); its profile-refitted size is "
-    "5.25e-4 kg m, most of it cancelled by the cos(theta) term (docs/diagnose.md)"))
-
-
 def _known(name):
-    return (_MOTOR_KNOWN,) if name.startswith("motor") else (_FRICTION_KNOWN,) if name.startswith("guide") else ()
+    return (_MOTOR_KNOWN,) if name.startswith("motor") else ()
 
 
 @pytest.mark.slow
