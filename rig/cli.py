@@ -626,7 +626,9 @@ def demo_cmd(
     seed: int = typer.Option(None, "--seed", help="Seed of the random choice of effect."),
     out: Path = typer.Option(Path("demo"), "--out", help="Directory for the recordings, the fits and index.html."),
     duration: float = typer.Option(20.0, "--duration", help="Length of each run in s (the paper: 60)."),
-    speed: float = typer.Option(10.0, "--speed", help="Simulated rig's time per wall time."),
+    speed: float = typer.Option(2.0, "--speed", help="Simulated rig's time per wall time. Faster, the host's 1-2 ms "
+                                "between a frame and a command become that many times more of device time, which "
+                                "a diagnosis takes for an armature lag (docs/acquisition.md)."),
     rounds: int = typer.Option(2, "--rounds", help="Bootstrap rounds per identification stage (the paper: 20)."),
     max_causes: int = typer.Option(None, "--max-causes", min=1, help="Causes the diagnosis names one after another "
                                    "at most (default: as many as effects hidden, to keep the demo short; rig "

@@ -89,7 +89,7 @@ def shipped_rig_config() -> Path:
 
 
 def run_demo(out, *, effect: str | None = None, seed: int | None = None, duration_s: float = 20.0,
-             speed: float = 10.0, rounds: int = 2, max_causes: int | None = None,
+             speed: float = 2.0, rounds: int = 2, max_causes: int | None = None,
              candidates: tuple[str, ...] | None = None, force: bool = False,
              say: Callable[[str], None] = print) -> DemoResult:
     """Run the demo into directory ``out`` (see the module docstring).

@@ -17,8 +17,9 @@ One HTML page shows each step.
 from __future__ import annotations
 
 import html
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -29,6 +30,7 @@ from model.voltage import VoltageProfile
 from rig.demo import U0_V, _img, _table, shipped_rig_config
 
 # (hidden effect, its values, the near miss it is set against): a tie on 20 s runs (benchmarks/bench_design.py)
+MAX_DESIGNED_S = 60.0  # the longest designed run the demo records, s (rig design's default budget)
 DESIGN_CASE = ("pivot-stribeck", dict(M_st=3e-3, v_st=1.0), "motor-inductance")
 
 
@@ -53,13 +55,13 @@ class DesignDemoResult:
         return self.cause_after == self.hidden
 
 
-def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budget: int = 8, force: bool = False,
+def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget: int = 8, force: bool = False,
                     say: Callable[[str], None] = print) -> DesignDemoResult:
     """Run both parts into directory ``out`` (see the module docstring)."""
     from pipeline.data.figures import save_figure
     from pipeline.data.runs import load_runs
     from pipeline.design import (Limits, Model, competitors_from_report, design_discrimination, design_precision,
-                                 profile_toml)
+                                 pooled_need, profile_toml)
     from pipeline.design.plots import plot_design
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
     from pipeline.diagnosis.fits import fit_model
@@ -79,8 +81,8 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budge
     limits = Limits(cfg.supply.u_min_V, cfg.supply.u_max_V, cfg.supply.slew_V_per_s, duration_s, -1.0)
     clock: dict[str, float] = {}
 
-    def record(profile, path):
-        result, _ = acquire_sim(cfg, profile, duration_s, path, params=truth, speed=speed, force=True)
+    def record(profile, path, seconds=duration_s):
+        result, _ = acquire_sim(cfg, profile, seconds, path, params=truth, speed=speed, force=True)
         if result.status != "complete":
             raise RigError(f"the simulated acquisition ended {result.status}: {result.message}", path=path)
         say(f"    {path.name}: {result.n_samples} samples, {result.stats.lost_frames} frames lost")
@@ -106,6 +108,15 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budge
     t = time.perf_counter()
     models = competitors_from_report(report1, paper_params(), config)
     design = design_discrimination(runs, models, config, limits, budget=budget, progress=lambda s: say(f"    {s}"))
+    # as rig design advises: a run too short to reach the pooled z alone is designed again at the length it needs
+    need, need_s = pooled_need(design.score, len(runs), first.z_critical, duration_s)
+    designed_s = duration_s
+    if design.score < need and need_s <= MAX_DESIGNED_S:
+        designed_s = float(math.ceil(need_s))
+        say(f"    at {duration_s:g} s it reaches z = {design.score:.3g}; pooled with {len(runs)} runs the diagnosis "
+            f"needs about {need:.3g}: designed again for {designed_s:g} s")
+        design = design_discrimination(runs, models, config, replace(limits, duration_s=designed_s), budget=budget,
+                                       progress=lambda s: say(f"    {s}"))
     write_text(out / "next.toml", profile_toml(design, "rig demo --design, part 1"), force=True)
     save_figure(plot_design(design), out / "design.png", force=True)
     say(f"    proposed: {design.description}; smallest held-out z = {design.score:.3g} "
@@ -114,7 +125,7 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 10.0, budge
 
     say("4/5 the proposed run recorded, and the diagnosis on four runs")
     t = time.perf_counter()
-    fourth = record(design.profile, out / "run-designed.h5")
+    fourth = record(design.profile, out / "run-designed.h5", designed_s)
     runs4 = load_runs(paths + [fourth], config)
     second = diagnose(runs4, paper_params(), config, settings, progress=lambda s: say(f"    {s}"))
     write_report(second, out / "diagnosis-4", force=True)

@@ -68,18 +68,20 @@ def test_rig_demo_with_the_whole_catalogue_finds_a_hidden_guide_tilt(tmp_path):
     assert report["cause"] == "guide-tilt" and len(report["signatures"]) == 8
 
 
-@pytest.mark.slow  # two diagnoses, two designs, five acquisitions: some ten minutes on two cores
-@pytest.mark.xfail(strict=False, reason=(
-    "known (issue 12, 2026-12-22): with the head-to-head rule the three-run diagnosis already names the hidden "
-    "pivot-stribeck (z 8.8; the demo's case is no longer ambiguous), and on four runs nothing is named. Found "
-    "since: at 10-20 x real time the recorded command times lead the ones the simulated supply applied by the "
-    "host's read interval and the supply's serial time times the speed (0.07-0.40 s of device time at 20 x), "
-    "which the diagnosis fits as an armature time constant of 40-46 ms (fit gain z 17,000); tried with M_st "
-    "4e-4 and a 60 s designed run: three runs left it open, four did not settle it (docs/design.md)"))
-def test_rig_demo_design_closes_the_loop(tmp_path):
-    out = tmp_path / "design"
-    result = CliRunner().invoke(app, ["demo", "--design", "--duration", "12", "--speed", "20", "--out", str(out)])
+@pytest.fixture(scope="module")
+def design_demo(tmp_path_factory):
+    """rig demo --design once for the tests below: (its directory, its output)."""
+    out = tmp_path_factory.mktemp("demo") / "design"
+    # at 2 x real time (the default): at 20 x the host's lag before a command, times the speed, was fitted as an
+    # armature lag and the loop named the wrong cause or none (docs/acquisition.md)
+    result = CliRunner().invoke(app, ["demo", "--design", "--duration", "12", "--out", str(out)])
     assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+@pytest.mark.slow  # two diagnoses, two designs, five acquisitions: some two minutes on two cores
+def test_rig_demo_design_closes_the_loop(design_demo):
+    out, output = design_demo
     page = (out / "index.html").read_text()
     for src in ("design.png", "design-I_b.png", "diagnosis-3/candidates.png", "diagnosis-4/candidates.png"):
         assert f'src="{src}"' in page and (out / src).stat().st_size > 10_000
@@ -88,22 +90,32 @@ def test_rig_demo_design_closes_the_loop(tmp_path):
 
     # the designed run is what rig acquire recorded: its voltage stays within the proposed profile's range and
     # reaches its extremes (when, in device time, and which knots of a sine or ramp the host sets exactly,
-    # depends on how often its loop turns at 20 x real time on a loaded machine; the extremes of a sine are
+    # depends on how often its loop turns faster than real time on a loaded machine; the extremes of a sine are
     # flat, so a tick off them is a fraction of a volt)
     designed = read_recording(out / "run-designed.h5")
     prof = load_profile(out / "next.toml")
     # from where the slew from 0 V reaches the profile's first level (the ramp in is the supply's, not the design's)
-    start = int(np.argmax(np.abs(designed.voltage_V - prof.u_V[0]) < 0.3))
+    first_level = next(u for u in prof.u_V if u != 0.0)
+    start = int(np.argmax(np.abs(designed.voltage_V - first_level) < 0.0011))
     driven = designed.voltage_V[start:][designed.voltage_V[start:] != 0.0]
     lo, hi = min(prof.u_V[1:]), max(prof.u_V[1:])
     assert lo - 1e-3 <= driven.min() <= lo + 0.3 and hi - 0.3 <= driven.max() <= hi + 1e-3, (lo, hi)
     assert designed.time_s[-1] > 0.9 * float(prof.t_s[-1])   # recorded for as long as designed
     four = json.loads((out / "diagnosis-4" / "report.json").read_text())
-    assert four["cause"] == "pivot-stribeck", result.output
-    assert "right" in result.output
+    assert four["cause"] == "pivot-stribeck", output
+    assert "right" in output
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason=(
+    "known (issue 12, 2026-12-22): in four runs of the demo at 2 x real time the refit over four runs gave 0.87, "
+    "1.34, 13 and 240 times the predicted standard error of I_b; in three the three-run fit had left I_b at its "
+    "lower bound (1e-9 kg m^2, true 2.37e-6), where a linearised prediction says little"))
+def test_rig_demo_design_predicts_the_standard_error_of_I_b(design_demo):
+    out, output = design_demo
     # the I_b run: the standard error a refit over the four runs gives is the one predicted, within 2x
     import re
 
-    m = re.search(r"I_b standard error: (\S+) now, (\S+) predicted, (\S+) with the run recorded", result.output)
+    m = re.search(r"I_b standard error: (\S+) now, (\S+) predicted, (\S+) with the run recorded", output)
     before, predicted, recorded = (float(g) for g in m.groups())
     assert predicted < before and 0.5 < recorded / predicted < 2.0
