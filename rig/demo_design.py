@@ -192,6 +192,7 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         "<h2>4. A run to pin I_b</h2>",
         f"<p>The rod's inertia I_b = {pin.precision.values[0]:.4g} kg m^2. Proposed for it: "
         f"<b>{html.escape(pin.description)}</b>.</p>",
+        *(f"<p><b>Note:</b> {html.escape(n)}.</p>" for n in pin.notes),
         _table([("the three runs", f"{r.se_I_b['before']:.3g}"), ("predicted with the proposed run", f"{r.se_I_b['predicted']:.3g}"),
                 ("with the run recorded, the model refitted to the four runs", f"{r.se_I_b['recorded']:.3g}")],
                ["I_b standard error", "kg m^2"]),

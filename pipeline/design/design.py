@@ -56,6 +56,7 @@ class Design:
     predictions: dict = field(default_factory=dict)   # model name -> Prediction under the proposed profile
     noise: NoiseModel | None = None
     seconds: float = 0.0
+    notes: tuple[str, ...] = ()                       # what the numbers cannot be trusted for
 
 
 def decisive_z(seps: Sequence[Separation]) -> float:
@@ -162,10 +163,34 @@ def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], 
     say(f"reference ({ref_words}): " + _se_words(ref))
     found = search(lambda prof: _precision_score(evaluate(prof)[0]), _families(families), limits, budget, say)
     best, pred = evaluate(found.profile)
+    notes = tuple(at_bound(model, targets))
+    for note in notes:
+        say(f"note: {note}")
     return Design("determine", found.family.name, found.family.describe(np.array(found.z), limits), found.profile,
                   limits.duration_s, found.score, ref_words, _precision_score(ref), precision=best,
                   reference_precision=ref, search=found, predictions={model.name: pred} if pred else {},
-                  noise=noise, seconds=time.perf_counter() - t0)
+                  noise=noise, seconds=time.perf_counter() - t0, notes=notes)
+
+
+def at_bound(model: Model, names: Sequence[str], step: float = 0.1) -> list[str]:
+    """A note for each of ``names`` that a change of ``step`` in its fit's scaled coordinate (0.1: 10 %)
+    takes past a bound.
+
+    There the objective is not a quadratic bowl around the value, so a standard
+    error from its curvature, and a prediction of it after a run, can be far off
+    (in ``rig demo --design`` 13 and 240 times, with I_b at 1e-9 kg m^2).
+    """
+    from pipeline.fit.space import scaled_bounds
+
+    space = model.config.space(model.params)
+    lo, hi = scaled_bounds(space.specs)  # x = 0 is the model's value
+    out = []
+    for spec, x_lo, x_hi in zip(space.specs, lo, hi):
+        if spec.name in names and min(-x_lo, x_hi) < step:
+            which, b = ("lower", spec.lower) if -x_lo < x_hi else ("upper", spec.upper)
+            out.append(f"{spec.name} = {spec.initial:.4g} is at its {which} bound ({b:g}): its standard errors, now "
+                       f"and predicted, are a linearisation at the bound and may be far off")
+    return out
 
 
 def undetermined(runs: Sequence[Run], model: Model) -> list[str]:
@@ -241,6 +266,7 @@ def design_json(design: Design) -> dict:
         out["score_means"] = "-log10 of the sum of the targets' squared relative standard errors after the run"
         out["targets"] = _prec_json(design.precision)
         out["reference_targets"] = _prec_json(design.reference_precision)
+    out["notes"] = list(design.notes)
     if design.search is not None:
         out["evaluations"] = len(design.search.tried)
         out["tried"] = [dict(family=t.family, z=list(t.z), score=t.score) for t in design.search.tried]

@@ -228,3 +228,14 @@ def test_the_pooled_need_scales_with_the_runs_and_the_duration_with_its_square()
     assert pooled_need(10.0, 3, 3.0, 8.0) == pytest.approx((6.0, 8.0))      # enough already: the same duration
     assert pooled_need(3.0, 3, 3.0, 8.0) == pytest.approx((6.0, 32.0))      # half the z: four times the seconds
     assert pooled_need(float("nan"), 8, 3.0, 8.0) == (9.0, math.inf)
+
+
+def test_a_parameter_at_its_bound_gets_a_note_that_its_standard_error_says_little():
+    from pipeline.design.design import at_bound
+
+    config = paper_fit_config()
+    at_floor = Model("paper", paper_params().replace(I_b=1.05e-9), config)  # the fit's lower bound: 1e-9
+    (note,) = at_bound(at_floor, ["I_b"])
+    assert note.startswith("I_b = 1.05e-09 is at its lower bound (1e-09)")
+    assert at_bound(Model("paper", paper_params(), config), ["I_b"]) == []
+    assert at_bound(at_floor, ["K_M"]) == [], "only the targets asked for"
