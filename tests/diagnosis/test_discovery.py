@@ -213,20 +213,8 @@ OUTSIDE = {
 }
 
 
-_MOTOR_KNOWN = pytest.mark.xfail(strict=False, reason=(
-    "known (issue 11): a saturating motor is a constant torque per step run, which crank-imbalance, guide-tilt "
-    "and air-drag mimic on three steps (they tie: no cause named, correctly); the discovery finds 1 and u^3, "
-    "the right family, but the ODE fit trades the constant against the friction parameters and one left-out "
-    "run is predicted 300 times worse, so the terms are refused (discovery.judge); the residual stays above the "
-    "noise. It needs more voltages or a ramp"))
-
-
-def _known(name):
-    return (_MOTOR_KNOWN,) if name.startswith("motor") else ()
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [pytest.param(n, marks=_known(n)) for n in OUTSIDE])
+@pytest.mark.parametrize("name", list(OUTSIDE))
 def test_the_diagnosis_finds_an_effect_outside_the_catalogue_as_terms(name, capsys):
     """The whole diagnosis on 20 s runs of a rig with a law no catalogue effect has: found as terms of the
     library, the residual at the noise, and no catalogue effect named in its place."""
