@@ -18,7 +18,7 @@ It prints one line per case and the share resolved correctly by each, and
 writes every case to ``--out`` (JSON lines) as it goes, so a stopped run keeps
 what it did. Usage::
 
-    python benchmarks/bench_design.py [--duration 20] [--fourth-duration 24] [--cases 11] [--out bench_design.jsonl]
+    python benchmarks/bench_design.py [--duration 20] [--fourth-duration 24|need] [--cases 11] [--out bench_design.jsonl]
 """
 from __future__ import annotations
 
@@ -51,6 +51,7 @@ CFG = paper_fit_config()
 U0 = (-10.8, -8.0, -6.5)
 Q = 2 * math.pi / 4096
 SIGMA_RAD = 1e-4
+MAX_NEED_S = 60.0  # the longest fourth run --fourth-duration need records, s
 
 # (hidden effect, its values, the rival): 1-3 x the conservative 4096-count threshold of docs/effects.md,
 # then half of it
@@ -92,14 +93,16 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=0, help="the first case (to go on after a stop)")
     ap.add_argument("--scale", type=float, default=1.0, help="every hidden headline magnitude times this")
     ap.add_argument("--budget", type=int, default=10, help="profiles per family in the design")
-    ap.add_argument("--fourth-duration", type=float, default=None,
-                    help="length of the fourth run, designed and random alike, s (default: --duration); "
-                         "rig design estimates what the pooled diagnosis needs")
+    ap.add_argument("--fourth-duration", default=None,
+                    help="length of the fourth run, designed and random alike, s (default: --duration); or "
+                         "'need': designed at --duration, then again at the length rig design says the pooled "
+                         "diagnosis needs (at most 60 s), the random step as long")
     ap.add_argument("--out", type=Path, default=Path("bench_design.jsonl"))
     args = ap.parse_args(argv)
-    fourth_s = args.fourth_duration or args.duration
+    by_need = args.fourth_duration == "need"
+    fourth_s = args.duration if by_need or args.fourth_duration is None else float(args.fourth_duration)
     limits = Limits(-12.0, 12.0, 4.0, fourth_s, -1.0)
-    tally = dict(cases=0, designed=0, random=0)
+    tally = dict(cases=0, designed=0, random=0, designed_wrong=0, random_wrong=0)
     with args.out.open("a", encoding="utf-8") as log:
         for k, (effect, values, rival) in list(enumerate(CASES))[args.start: args.cases]:
             t0 = time.perf_counter()
@@ -118,24 +121,30 @@ def main(argv=None) -> int:
             else:
                 tally["cases"] += 1
                 models = competitors_from_report(report_json(first, None), P, CFG)
-                d = design_discrimination(runs, models, CFG, limits, budget=args.budget,
-                                          families=("step", "two-levels", "ramp", "levels"))
+                families = ("step", "two-levels", "ramp", "levels")
+                d = design_discrimination(runs, models, CFG, limits, budget=args.budget, families=families)
+                need_z, need_s = pooled_need(d.score, len(runs), first.z_critical, fourth_s)
+                this_s = fourth_s
+                if by_need and d.score < need_z and need_s <= MAX_NEED_S:
+                    this_s = float(math.ceil(need_s))
+                    d = design_discrimination(runs, models, CFG, replace(limits, duration_s=this_s),
+                                              budget=args.budget, families=families)
                 u_random = float(rng.uniform(-12.0, -limits.u_floor_V))
                 fourth = {"designed": d.profile, "random": slew_limited([0.0], [u_random], limits.slew_V_per_s)}
                 for name, prof in fourth.items():
-                    new = record(truth, prof, fourth_s, rng, name)
+                    new = record(truth, prof, this_s, rng, name)
                     again = diagnose(runs + [new], P, CFG, settings)
                     row[f"{name}_cause"] = again.cause
                     row[f"{name}_ambiguous"] = list(again.ambiguous)
                     right = again.cause == effect
                     tally[name] += int(right)
-                need_z, need_s = pooled_need(d.score, len(runs), first.z_critical, fourth_s)
-                row.update(design=d.description, design_z=d.score, reference_z=d.reference_score, fourth_s=fourth_s,
+                    tally[f"{name}_wrong"] += int(again.cause not in (None, effect))
+                row.update(design=d.description, design_z=d.score, reference_z=d.reference_score, fourth_s=this_s,
                            pooled_need_z=need_z, pooled_need_s=need_s,
                            random_V=u_random, design_seconds=round(d.seconds, 1))
                 state = "tie" if first.ambiguous else "nothing named"
                 print(f"{effect} {values} vs {rival}: {state}; designed ({d.description}, z {d.score:.3g}, "
-                      f"the pooled need {need_z:.3g}: about {need_s:.0f} s) -> "
+                      f"the pooled need {need_z:.3g}: about {need_s:.0f} s; recorded {this_s:g} s) -> "
                       f"{row['designed_cause']}; random step {u_random:.2f} V -> {row['random_cause']}", flush=True)
             row["seconds"] = round(time.perf_counter() - t0, 1)
             log.write(json.dumps(row) + "\n")
@@ -143,7 +152,8 @@ def main(argv=None) -> int:
     n = tally["cases"]
     if n:
         print(f"unresolved cases: {n}; resolved right by the designed run: {tally['designed']}/{n}, by a random "
-              f"step: {tally['random']}/{n}; ratio {tally['designed'] / max(tally['random'], 1):.2f}")
+              f"step: {tally['random']}/{n}; ratio {tally['designed'] / max(tally['random'], 1):.2f}; wrong causes "
+              f"named: designed {tally['designed_wrong']}, random {tally['random_wrong']}")
     else:
         print("every case was resolved on three runs")
     return 0
