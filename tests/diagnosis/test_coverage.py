@@ -34,3 +34,24 @@ def test_a_ramp_spans_its_voltages_and_counts_as_another_voltage():
     lo, hi = voltage_span_V(ramp)
     assert 6.0 < lo < 8.0 and 10.5 < hi <= 11.0   # the first second is the settling, left out
     assert coverage_notes([run(-10.8), run(-10.7), ramp]) == ()
+
+
+def test_runs_recorded_on_the_simulated_rig_faster_than_2x_are_noted(tmp_path):
+    # through the simulated rig's serial devices, as rig acquire --sim records them
+    from pipeline.data.runs import load_runs
+    from pipeline.diagnosis.coverage import simulated_speed
+    from rig.acquire import acquire_sim
+    from rig.config import load_rig_config
+    from rig.demo import shipped_rig_config
+
+    cfg = load_rig_config(shipped_rig_config())
+    paths = []
+    for speed, u in ((20.0, -10.8), (2.0, -8.0)):
+        result, _ = acquire_sim(cfg, VoltageProfile.step(u), 2.0, tmp_path / f"run{speed:g}.h5", speed=speed)
+        assert result.status == "complete", result.message
+        paths.append(result.path)
+    fast, slow = load_runs(paths, CFG)
+    assert simulated_speed(fast) == 20.0 and simulated_speed(slow) == 2.0 and simulated_speed(run(-6.5)) is None
+    (note,) = coverage_notes([fast, slow, run(-6.5)])
+    assert "faster than real time: " in note and "run20.h5 (20 x)" in note and "run2.h5" not in note
+    assert coverage_notes([slow, run(-6.5), run(-10.8)]) == ()
