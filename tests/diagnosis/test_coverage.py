@@ -37,7 +37,8 @@ def test_a_ramp_spans_its_voltages_and_counts_as_another_voltage():
 
 
 def test_runs_recorded_on_the_simulated_rig_faster_than_2x_are_noted(tmp_path):
-    # through the simulated rig's serial devices, as rig acquire --sim records them
+    # through the simulated rig's serial devices, as rig acquire --sim records them; 4 x, not 20 x: on a loaded
+    # machine a host at 20 x read its frames late and sent the step after the end of a 2 s run (seen in CI)
     from pipeline.data.runs import load_runs
     from pipeline.diagnosis.coverage import simulated_speed
     from rig.acquire import acquire_sim
@@ -46,12 +47,12 @@ def test_runs_recorded_on_the_simulated_rig_faster_than_2x_are_noted(tmp_path):
 
     cfg = load_rig_config(shipped_rig_config())
     paths = []
-    for speed, u in ((20.0, -10.8), (2.0, -8.0)):
-        result, _ = acquire_sim(cfg, VoltageProfile.step(u), 2.0, tmp_path / f"run{speed:g}.h5", speed=speed)
+    for speed, u in ((4.0, -10.8), (2.0, -8.0)):
+        result, _ = acquire_sim(cfg, VoltageProfile.step(u), 3.0, tmp_path / f"run{speed:g}.h5", speed=speed)
         assert result.status == "complete", result.message
         paths.append(result.path)
     fast, slow = load_runs(paths, CFG)
-    assert simulated_speed(fast) == 20.0 and simulated_speed(slow) == 2.0 and simulated_speed(run(-6.5)) is None
+    assert simulated_speed(fast) == 4.0 and simulated_speed(slow) == 2.0 and simulated_speed(run(-6.5)) is None
     (note,) = coverage_notes([fast, slow, run(-6.5)])
-    assert "faster than real time: " in note and "run20.h5 (20 x)" in note and "run2.h5" not in note
+    assert "faster than real time: " in note and "run4.h5 (4 x)" in note and "run2.h5" not in note
     assert coverage_notes([slow, run(-6.5), run(-10.8)]) == ()
