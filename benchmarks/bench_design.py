@@ -39,8 +39,7 @@ from model.params import paper_params  # noqa: E402
 from model.voltage import VoltageProfile  # noqa: E402
 from pipeline.data.runs import prepare_run  # noqa: E402
 from pipeline.data.simulation import simulate_recording  # noqa: E402
-from pipeline.design import (Limits, competitors_from_report, design_discrimination, pooled_need,  # noqa: E402
-                             slew_limited)
+from pipeline.design import Limits, competitors_from_report, design_long_enough, slew_limited  # noqa: E402
 from pipeline.design.prediction import PAPER_START  # noqa: E402
 from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose  # noqa: E402
 from pipeline.diagnosis.report import report_json  # noqa: E402
@@ -122,13 +121,10 @@ def main(argv=None) -> int:
                 tally["cases"] += 1
                 models = competitors_from_report(report_json(first, None), P, CFG)
                 families = ("step", "two-levels", "ramp", "levels")
-                d = design_discrimination(runs, models, CFG, limits, budget=args.budget, families=families)
-                need_z, need_s = pooled_need(d.score, len(runs), first.z_critical, fourth_s)
-                this_s = fourth_s
-                if by_need and d.score < need_z and need_s <= MAX_NEED_S:
-                    this_s = float(math.ceil(need_s))
-                    d = design_discrimination(runs, models, CFG, replace(limits, duration_s=this_s),
-                                              budget=args.budget, families=families)
+                d, need_z, need_s = design_long_enough(runs, models, CFG, limits, first.z_critical,
+                                                       max_s=MAX_NEED_S if by_need else 0.0, budget=args.budget,
+                                                       families=families)
+                this_s = d.duration_s
                 u_random = float(rng.uniform(-12.0, -limits.u_floor_V))
                 fourth = {"designed": d.profile, "random": slew_limited([0.0], [u_random], limits.slew_V_per_s)}
                 for name, prof in fourth.items():

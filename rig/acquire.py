@@ -245,6 +245,8 @@ class DeviceClock:
         self._now = -math.inf
 
     def update(self, host_s: float, t_s: float) -> None:
+        if self._frames and self._frames[-1] == (host_s, t_s):
+            return  # the same frame again (the reader's newest, then its chunk taken)
         self._frames.append((host_s, t_s))
         while self._frames[0][0] < host_s - self._window_s:
             self._frames.popleft()
@@ -480,7 +482,6 @@ class _Run:
         self.t_limited: float | None = None  # device time of the last slew-limiter step
         self.t_command = -math.inf  # device time of the last command
         self.host_command = -math.inf
-        self.newest_seen: tuple[float, float] | None = None  # the reader's newest frame the clock has
         self.recent: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))  # t, theta of the last samples
 
     # -------------------------------------------------------- the run's phases
@@ -641,9 +642,8 @@ class _Run:
     def _follow_profile(self, host_s: float) -> None:
         """Move the setpoint toward the profile, at most slew_V_per_s, at most every MIN_COMMAND_INTERVAL_S."""
         newest = self.enc.newest_frame()
-        if newest is not None and newest != self.newest_seen:  # frames still in the queue, read on time while
-            self.clock.update(*newest)  # this loop wrote (at 20 x real time the first command came 0.35 s late)
-            self.newest_seen = newest
+        if newest is not None:  # frames still in the queue, read on time while this loop wrote (at 20 x
+            self.clock.update(*newest)  # real time the first command came 0.35 s late)
         t = self.clock.now(host_s)
         if t is None:
             return  # no frame yet: nothing to time the profile by

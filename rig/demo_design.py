@@ -17,9 +17,8 @@ One HTML page shows each step.
 from __future__ import annotations
 
 import html
-import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -29,8 +28,8 @@ from model.params import paper_params
 from model.voltage import VoltageProfile
 from rig.demo import U0_V, _img, _table, shipped_rig_config
 
-# (hidden effect, its values, the near miss it is set against): a tie on 20 s runs (benchmarks/bench_design.py)
 MAX_DESIGNED_S = 60.0  # the longest designed run the demo records, s (rig design's default budget)
+# (hidden effect, its values, the near miss it is set against): a tie on 20 s runs (benchmarks/bench_design.py)
 DESIGN_CASE = ("pivot-stribeck", dict(M_st=3e-3, v_st=1.0), "motor-inductance")
 
 
@@ -60,8 +59,8 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     """Run both parts into directory ``out`` (see the module docstring)."""
     from pipeline.data.figures import save_figure
     from pipeline.data.runs import load_runs
-    from pipeline.design import (Limits, Model, competitors_from_report, design_discrimination, design_precision,
-                                 pooled_need, profile_toml)
+    from pipeline.design import (Limits, Model, competitors_from_report, design_long_enough, design_precision,
+                                 profile_toml)
     from pipeline.design.plots import plot_design
     from pipeline.diagnosis.diagnose import DiagnoseSettings, diagnose
     from pipeline.diagnosis.fits import fit_model
@@ -107,16 +106,8 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     say("3/5 rig design: the fourth run that tells them apart")
     t = time.perf_counter()
     models = competitors_from_report(report1, paper_params(), config)
-    design = design_discrimination(runs, models, config, limits, budget=budget, progress=lambda s: say(f"    {s}"))
-    # as rig design advises: a run too short to reach the pooled z alone is designed again at the length it needs
-    need, need_s = pooled_need(design.score, len(runs), first.z_critical, duration_s)
-    designed_s = duration_s
-    if design.score < need and need_s <= MAX_DESIGNED_S:
-        designed_s = float(math.ceil(need_s))
-        say(f"    at {duration_s:g} s it reaches z = {design.score:.3g}; pooled with {len(runs)} runs the diagnosis "
-            f"needs about {need:.3g}: designed again for {designed_s:g} s")
-        design = design_discrimination(runs, models, config, replace(limits, duration_s=designed_s), budget=budget,
-                                       progress=lambda s: say(f"    {s}"))
+    design, _, _ = design_long_enough(runs, models, config, limits, first.z_critical, max_s=MAX_DESIGNED_S,
+                                      budget=budget, progress=lambda s: say(f"    {s}"))
     write_text(out / "next.toml", profile_toml(design, "rig demo --design, part 1"), force=True)
     save_figure(plot_design(design), out / "design.png", force=True)
     say(f"    proposed: {design.description}; smallest held-out z = {design.score:.3g} "
@@ -125,7 +116,7 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
 
     say("4/5 the proposed run recorded, and the diagnosis on four runs")
     t = time.perf_counter()
-    fourth = record(design.profile, out / "run-designed.h5", designed_s)
+    fourth = record(design.profile, out / "run-designed.h5", design.duration_s)
     runs4 = load_runs(paths + [fourth], config)
     second = diagnose(runs4, paper_params(), config, settings, progress=lambda s: say(f"    {s}"))
     write_report(second, out / "diagnosis-4", force=True)

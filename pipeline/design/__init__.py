@@ -21,7 +21,7 @@ _WHERE = {
     "criteria": ("Model", "OldInformation", "old_information", "Separation", "separation", "Precision",
                  "precision"),
     "profile_search": ("search", "SearchResult", "Tried"),
-    "design": ("Design", "design_discrimination", "design_precision", "reference_profile", "design_json",
+    "design": ("Design", "design_discrimination", "design_long_enough", "design_precision", "reference_profile", "design_json",
                "profile_toml", "competitors_from_report", "undetermined", "pooled_need", "decisive_z"),
     "plots": ("plot_design",),
 }

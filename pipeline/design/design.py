@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -32,7 +32,7 @@ from pipeline.design.prediction import NoiseModel, noise_model, predict
 from pipeline.design.profile_search import FAILED, SearchResult, search
 from pipeline.fit.config import FitConfig
 
-__all__ = ["Design", "design_discrimination", "design_precision", "reference_profile", "design_json", "pooled_need",
+__all__ = ["Design", "design_discrimination", "design_long_enough", "design_precision", "reference_profile", "design_json", "pooled_need",
            "decisive_z", "profile_toml", "competitors_from_report", "undetermined"]
 
 
@@ -140,6 +140,24 @@ def _precision_score(p: Precision | None) -> float:
         return FAILED
     rel = p.relative_after
     return -float(np.log10(np.sum(rel ** 2))) if np.all(np.isfinite(rel)) else FAILED
+
+
+def design_long_enough(runs: Sequence[Run], models: Sequence[Model], config: FitConfig, limits: Limits,
+                       z_crit: float, *, max_s: float = 60.0, budget: int = 20, families: Sequence[str] | None = None,
+                       progress: Callable[[str], None] | None = None) -> tuple[Design, float, float]:
+    """:func:`design_discrimination` at ``limits.duration_s``, and again at the length :func:`pooled_need` asks
+    for (whole seconds, at most ``max_s``) if the first falls short: what a user following rig design's advice
+    does. Returns the design (its ``duration_s`` the length to record) and the first design's (need z, need s)."""
+    say = progress or (lambda text: None)
+    design = design_discrimination(runs, models, config, limits, families=families, budget=budget, progress=say)
+    need, need_s = pooled_need(design.score, len(runs), z_crit, limits.duration_s)
+    if design.score < need and need_s <= max_s:
+        longer = float(math.ceil(need_s))
+        say(f"at {limits.duration_s:g} s it reaches z = {design.score:.3g}; pooled with {len(runs)} runs the "
+            f"diagnosis needs about {need:.3g}: designed again for {longer:g} s")
+        design = design_discrimination(runs, models, config, replace(limits, duration_s=longer), families=families,
+                                       budget=budget, progress=say)
+    return design, need, need_s
 
 
 def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], config: FitConfig, limits: Limits,
