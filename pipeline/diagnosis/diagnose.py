@@ -63,8 +63,8 @@ from pipeline.diagnosis.profile import MagnitudeProfile, magnitude_profile
 from pipeline.diagnosis.noise import Leftover, Remeasured, leftover, noise_objective, remeasure
 from pipeline.diagnosis.residuals import NoiseLevel, RunResiduals, noise_level, run_residuals
 from pipeline.diagnosis.screen import Screen, screen
-from pipeline.diagnosis.validation import (HeldOut, LeaveOneOut, cut_where_parted,
-                                           leave_one_out, paired_z, run_gains)
+from pipeline.diagnosis.validation import (HeldOut, LeaveOneOut, cut_where_parted, held_out_objective,
+                                           leave_one_out, paired_z, predictable_ends, run_gains)
 from pipeline.fit.config import FitConfig
 from pipeline.fit.space import EFFECT_PREFIX
 
@@ -147,6 +147,7 @@ class Round:
     cause: str | None
     ambiguous: tuple[str, ...]        # tied candidates (with a cause too: the tie the look-ahead settled)
     z_critical: float
+    compared_until: tuple[float | None, ...] = ()   # per run: where its held-out comparison ends, s (None: whole)
 
     def candidate(self, name: str) -> Candidate:
         return next(c for c in self.candidates if c.effect == name)
@@ -539,10 +540,37 @@ def search_round(runs: Sequence[Run], start: Params, config: FitConfig, model: F
         with _timed(clock, f"{tag}candidate {sc.effect}"):
             cands.append(evaluate_candidate(runs, config, sc, model, ranking, screens[sc.effect], model_loo,
                                             noise_sd, settings, timing_f))
+    # every held-out comparison of the round over the runs' predictable parts (validation.predictable_ends),
+    # judged on the model that fits all runs best
+    best_fit = min([model, *(c.fit for c in cands)], key=lambda f: f.f)
+    ends, end_notes = predictable_ends(runs, config, best_fit.params, settings.workers)
+    # never longer than an earlier round's (its model's predictions end there)
+    ends = tuple(_earlier(e, h, r) for e, h, r in zip(ends, model_loo.held_out, runs))
+    end_notes = [n for n, h, r in zip(end_notes, model_loo.held_out, runs) if n and len(h.point_f) == len(r.series)]
+    model_loo = model_loo.until(ends)
+    cands = [rejudge(c, model_loo.held_out, ends) for c in cands]
     cands.sort(key=lambda c: -c.gain)
     decision = decide(cands, settings, names)
-    rnd = Round(found, model_loo.objective, tuple(cands), decision.cause, decision.ambiguous, decision.z_critical)
-    return rnd, ranking, screens, tuple(f"{tag}{n}" for n in decision.notes)
+    rnd = Round(found, model_loo.objective, tuple(cands), decision.cause, decision.ambiguous, decision.z_critical,
+                ends)
+    return rnd, ranking, screens, tuple(f"{tag}{n}" for n in (*end_notes, *decision.notes))
+
+
+def _earlier(end: float | None, held: HeldOut, run: Run) -> float | None:
+    """The earlier of ``end`` (s, None: none) and where ``held``'s comparison of ``run`` ends (None: whole)."""
+    last = float(held.exp.t_s[len(held.point_f) - 1]) if len(held.point_f) else math.inf
+    if last < float(run.series.t_s[-1]) or end is not None:
+        return min(last, math.inf if end is None else end)
+    return None
+
+
+def rejudge(c: Candidate, base_held: Sequence[HeldOut], ends: Sequence[float | None]) -> Candidate:
+    """The candidate's held-out verdict against ``base_held`` with each run compared up to its end in ``ends``
+    (s; None: the whole run)."""
+    held = tuple(h.until(e) for h, e in zip(c.held_out, ends))
+    z, gain = paired_z(base_held, held)
+    return replace(c, held_out=held, objective=held_out_objective(held), z=z, gain=gain,
+                   run_gains=run_gains(base_held, held))
 
 
 def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: DiagnoseSettings = DiagnoseSettings(),
@@ -610,7 +638,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         if rnd.cause is None:
             break
         chosen = rnd.candidate(rnd.cause)
-        before = model_loo.objective
+        before = rnd.base_objective
         say(f"{tag}{chosen.effect}: the profile of F_O over its magnitude")
         with _timed(clock, f"{tag}profile {chosen.effect}"):
             prof = magnitude_profile(runs, model_config, chosen.fit, chosen.effect, floor.objective_sd,
@@ -627,6 +655,9 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         model_config, found = model_config.with_effect(chosen.effect), found + (chosen.effect,)
         remaining.remove(chosen.effect)
 
+    # the baseline's held-out F_O over the parts of the runs the last round compared
+    ends = rounds[-1].compared_until if rounds else ()
+    base_loo = base_loo.until(ends) if ends else base_loo
     extended = model.params
     # what is left is judged on the extended model fitted to all runs: held-out predictions also carry
     # the error of extrapolating the parameters to a run of another regime, which is not a missing effect
@@ -679,7 +710,7 @@ def diagnose(runs: Sequence[Run], start: Params, config: FitConfig, settings: Di
         signatures=ranking.scores, screens=tuple(screens[sc.effect] for sc in ranking.scores),
         candidates=r0.candidates, noise_objective=floor.objective, noise_objective_sd=floor.objective_sd,
         cause=causes[0].name if causes else None, ambiguous=rounds[-1].ambiguous, z_critical=r0.z_critical,
-        extended=extended, extended_objective=model_loo.objective, leftovers=left,
+        extended=extended, extended_objective=(model_loo.until(ends) if ends else model_loo).objective, leftovers=left,
         baseline_leftovers=tuple(leftover(n, r.series, rm, r.t0_s)
                                  for n, r, rm in zip(names, runs, floor.remeasured)),
         unexplained=any(lo.above_noise for lo in left), runs=tuple(runs),

@@ -69,6 +69,7 @@ def report_json(d: Diagnosis, params_file: str | None) -> dict:
                 for c in d.causes],
         rounds=[dict(base_effects=list(r.base_effects), base_objective=_finite(r.base_objective), cause=r.cause,
                      ambiguous=list(r.ambiguous), z_critical=float(r.z_critical),
+                     compared_until_s=[None if e is None else float(e) for e in r.compared_until],
                      candidates=[cand(c) for c in r.candidates]) for r in d.rounds],
         magnitude=None if chosen is None else float(chosen.magnitude),
         magnitude_se=None if chosen is None else _finite(chosen.magnitude_se),

@@ -29,7 +29,7 @@ from pipeline.fit.objective import point_residuals
 
 __all__ = ["HeldOut", "predict", "revolution_sums", "paired_z", "log_loss_z", "run_gains", "held_out_objective",
            "LeaveOneOut", "leave_one_out", "cut_where_parted", "MIN_REVOLUTIONS",
-           "predictable_seconds", "GROWTH"]
+           "predictable_seconds", "GROWTH", "predictable_ends"]
 
 TWO_PI = 2.0 * math.pi
 
@@ -44,6 +44,20 @@ class HeldOut:
     integral: float             # the run's part of F_O's numerator (rad), inf if the simulation failed
     length: float               # |theta_f - theta_0| of the run, rad
     point_f: np.ndarray         # w_phi dphi^2 + w_omega domega^2 at each grid point (trapezoid-weighted, rad)
+
+    def until(self, t_end_s: float | None) -> "HeldOut":
+        """The comparison over the grid points recorded up to ``t_end_s`` (s, on the recording's clock;
+        None: all of it)."""
+        if t_end_s is None:
+            return self
+        n = int(np.searchsorted(self.exp.t_s[: len(self.point_f)], t_end_s, side="right"))
+        if n >= len(self.point_f) or n < 2:
+            return self
+        exp = self.exp.prefix(n)
+        if self.sim is None:
+            return replace(self, exp=exp, length=exp.length_rad, point_f=self.point_f[:n])
+        point = self.point_f[:n]
+        return HeldOut(self.run, self.sim.prefix(min(n, len(self.sim))), exp, float(point.sum()), exp.length_rad, point)
 
 
 def predict(run: Run, index: int, config: FitConfig, params: Params, workers: int | None = None) -> HeldOut:
@@ -81,6 +95,7 @@ def paired_z(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, float]:
     Stouffer's rule, so that one run with large residuals does not drown
     the others.
     """
+    a, b = zip(*(_common(ha, hb) for ha, hb in zip(a, b))) if len(a) else ((), ())
     fa = sum(h.integral for h in a)
     fb = sum(h.integral for h in b)
     gain = (fa - fb) / fa if (fa > 0 and math.isfinite(fa)) else 0.0
@@ -122,10 +137,21 @@ def _one_sided_z(d: np.ndarray) -> float:
     return math.copysign(z, t)
 
 
+def _common(a: HeldOut, b: HeldOut) -> tuple[HeldOut, HeldOut]:
+    """Two predictions of a run over the part both are compared on (one may end earlier: :meth:`HeldOut.until`)."""
+    n = min(len(a.point_f), len(b.point_f))
+    if len(a.point_f) > n:
+        a = a.until(float(a.exp.t_s[n - 1]))
+    if len(b.point_f) > n:
+        b = b.until(float(b.exp.t_s[n - 1]))
+    return a, b
+
+
 def run_gains(a: Sequence[HeldOut], b: Sequence[HeldOut]) -> tuple[float, ...]:
-    """b's relative gain in held-out F_O over a, run by run (-inf where b's simulation failed)."""
+    """b's relative gain in held-out F_O over a, run by run (-inf where b's simulation failed), each run over
+    the part both are compared on."""
     out = []
-    for ha, hb in zip(a, b):
+    for ha, hb in (_common(ha, hb) for ha, hb in zip(a, b)):
         if not math.isfinite(hb.integral):
             out.append(-math.inf)
         elif ha.integral > 0 and math.isfinite(ha.integral):
@@ -147,6 +173,10 @@ class LeaveOneOut:
 
     folds: tuple[Fit, ...]          # fold i: the fit without run i
     held_out: tuple[HeldOut, ...]   # run i predicted by fold i
+
+    def until(self, ends_s: Sequence[float | None]) -> "LeaveOneOut":
+        """Each run's prediction compared up to its end in ``ends_s`` (s, None: the whole run)."""
+        return LeaveOneOut(self.folds, tuple(h.until(e) for h, e in zip(self.held_out, ends_s)))
 
     @property
     def objective(self) -> float:
@@ -284,3 +314,49 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
                            "comparison is poor") for n in notes]
         return [r if r is not None else runs[i] for i, r in enumerate(out)], notes
     return [r for r in out if r is not None], notes
+
+
+def predictable_ends(runs: Sequence[Run], config: FitConfig, params: Params, workers: int | None = None
+                     ) -> tuple[tuple[float | None, ...], tuple[str | None, ...]]:
+    """Where each run's held-out comparison ends (s on its clock; None: the whole run): the predictability
+    horizon of the model ``params`` on it; and for each run so shortened a note (None for the others).
+
+    A fold fitted to the other runs carries small errors in its parameters;
+    beyond the horizon of a run, where a start one encoder count away drifts
+    more than GROWTH counts off, those errors grow as that difference does,
+    and the prediction's error measures that growth more than the model's
+    structure. Seen: a hidden pivot Stribeck peak, refitted on the -8 and
+    -6.5 V runs (every parameter within 4 % of its true value), predicted the
+    -10.8 V run 34 times worse than the true model and 7.5 times worse than
+    the baseline's fold, while it predicted the other two runs 18 and 77 %
+    better; over the first 6.5 s (the true model's horizon) the two folds are
+    alike. ``params`` should be the model that fits all runs best, the nearest
+    to the true motion's sensitivity (the baseline's horizon there: 12.4 s).
+    A run whose part before the horizon holds fewer than MIN_REVOLUTIONS crank
+    revolutions is compared whole. The fits use the whole runs.
+    """
+    ends, notes = [], []
+    grids = simulate_on_grids([(r, params, r.series) for r in runs], config, rtol=config.rtol, atol=config.atol,
+                              workers=workers)
+    for run, clean in zip(runs, grids):
+        horizon = (math.inf if clean is None else
+                   twin_drift(run, config, params, clean, recording_steps(run.recording)[1])[0])
+        end = run.t0_s + horizon
+        if not math.isfinite(horizon) or end >= float(run.series.t_s[run.series.n_reached - 1]):
+            ends.append(None)
+            notes.append(None)
+            continue
+        try:
+            part = run.series.first_seconds(end, source=run.source)
+        except RigError:
+            part = None
+        if part is None or part.length_rad < MIN_REVOLUTIONS * TWO_PI:
+            ends.append(None)
+            notes.append(None)
+            continue
+        ends.append(end)
+        notes.append(f"{run.source}: held-out predictions of it are compared over its first {horizon:.2f} s, where "
+                     f"the best-fitting model's motion is predictable (a start one encoder count away drifts "
+                     f"{GROWTH:g} counts off by then; beyond that, small errors in a fold's parameters grow as that "
+                     "difference does)")
+    return tuple(ends), tuple(notes)

@@ -556,3 +556,33 @@ def test_a_run_through_the_chaotic_band_is_cut_at_its_horizon_even_where_it_does
     assert len(cut) == 2 and len(notes) == 1 and notes[0].startswith("sine: the model's motion is predictable"), notes
     assert "chaotic" in notes[0]
     assert 5.0 < cut[0].series.t_s[-1] < 12.0 and cut[1].series is runs[1].series
+
+
+def test_held_out_runs_are_compared_up_to_the_horizon_of_the_motion():
+    """The -10.8 V step's twin one count away drifts 2 counts off after 9.8 s (cut_where_parted keeps the run
+    whole): held-out predictions of it end there, where a fold's small parameter errors start to grow as that
+    difference does; the -6.5 V run has no horizon. A prediction compared up to an earlier end is compared with
+    another on their common part alone."""
+    from pipeline.diagnosis.validation import predictable_ends, run_gains
+
+    runs = []
+    for u in (-10.8, -6.5):
+        rec = simulate_recording(P, u, 20.0, encoder=EncoderResolution(4096, 4096), hide_model=True)
+        runs.append(prepare_run(rec, CFG, source=f"{u} V"))
+    ends, notes = predictable_ends(runs, CFG, P)
+    assert 5.0 < ends[0] < 15.0 and ends[1] is None, ends
+    assert notes[0].startswith("-10.8 V: held-out predictions of it are compared over its first") and notes[1] is None
+    exp = runs[0].series
+    n = int(np.searchsorted(exp.t_s, ends[0], side="right"))
+    # a candidate better than the model up to the horizon, and 100 times worse after it
+    rng = np.random.default_rng(5)
+    base = np.abs(rng.normal(1.0, 0.3, len(exp))) * 1e-6
+    cand = base * np.where(np.arange(len(exp)) < n, 0.5, 100.0)
+    whole = [HeldOut(0, exp, exp, float(p.sum()), exp.length_rad, p) for p in (base, cand)]
+    assert paired_z([whole[0]], [whole[1]])[1] < -10
+    cut = [h.until(ends[0]) for h in whole]
+    assert len(cut[0].point_f) == n and cut[0].exp.t_s[-1] <= ends[0] < exp.t_s[n]
+    z, gain = paired_z([whole[0]], [cut[1]])   # one side cut: the other is compared on the same part
+    assert (z, gain) == paired_z(cut[:1], cut[1:]) and gain == pytest.approx(0.5) and z > 3
+    assert run_gains([cut[0]], [whole[1]]) == (pytest.approx(0.5),)
+    assert whole[0].until(None) is whole[0] and whole[0].until(exp.t_s[-1] + 1.0) is whole[0]
