@@ -627,6 +627,18 @@ def test_initial_state_fits_a_line_and_the_clock_never_runs_back():
     assert (ic.theta_rad, ic.phi_rad) == (0.3, -0.1)
     assert ic.theta_dot_rad_s == pytest.approx(-2.0, rel=1e-9) and ic.phi_dot_rad_s == pytest.approx(0.5, rel=1e-9)
     assert initial_state(t[:1], t[:1], t[:1]) is None
+    # at rest on a count boundary, phi's reading flips by one count within the window and theta's holds: the line
+    # through that flip (0.05 rad/s) is the encoder's, not a motion
+    q = 2 * np.pi / 4096
+    t = np.arange(int(0.02 * RATE) + 1) / RATE
+    phi = np.where(t < 0.006, -0.5 * q, 0.5 * q)
+    loose = initial_state(t, np.full(len(t), 1.5 * q), phi)
+    assert abs(loose.phi_dot_rad_s) > 0.02   # without the resolution, what a line says
+    ic = initial_state(t, np.full(len(t), 1.5 * q), phi, counts_per_rev=(4096, 4096))
+    assert (ic.theta_dot_rad_s, ic.phi_dot_rad_s) == (0.0, 0.0)
+    assert ic.theta_rad == pytest.approx(1.5 * q) and abs(ic.phi_rad) < 0.5 * q
+    moving = initial_state(t, 0.3 - 2.0 * t, phi + 0.5 * t, counts_per_rev=(4096, 4096))   # a turning crank
+    assert moving.theta_dot_rad_s == pytest.approx(-2.0) and moving.theta_rad == 0.3
     clock = DeviceClock(RATE, ratio=4.0)  # a simulated rig at speed 4
     assert clock.now(0.0) is None
     clock.update(10.0, 1.0)
