@@ -321,17 +321,17 @@ def predictable_ends(runs: Sequence[Run], config: FitConfig, params: Params, wor
     """Where each run's held-out comparison ends (s on its clock; None: the whole run): the predictability
     horizon of the model ``params`` on it; and for each run so shortened a note (None for the others).
 
-    A fold fitted to the other runs carries small errors in its parameters;
-    beyond the horizon of a run, where a start one encoder count away drifts
-    more than GROWTH counts off, those errors grow as that difference does,
-    and the prediction's error measures that growth more than the model's
-    structure. Seen: a hidden pivot Stribeck peak, refitted on the -8 and
-    -6.5 V runs (every parameter within 4 % of its true value), predicted the
-    -10.8 V run 34 times worse than the true model and 7.5 times worse than
-    the baseline's fold, while it predicted the other two runs 18 and 77 %
-    better; over the first 6.5 s (the true model's horizon) the two folds are
-    alike. ``params`` should be the model that fits all runs best, the nearest
-    to the true motion's sensitivity (the baseline's horizon there: 12.4 s).
+    Beyond the horizon of a run, where a start one encoder count away drifts
+    more than GROWTH counts off, an error in the start (a CSV import is taken
+    to start at rest) or in a fold's parameters grows as that difference
+    does, and a prediction's error measures that growth more than the
+    model's structure. Seen: on recordings whose start was 0.05 rad/s off, a
+    hidden pivot Stribeck peak refitted on the -8 and -6.5 V runs predicted
+    the -10.8 V run 7.5 times worse than the baseline's fold, and the other
+    two 18 and 77 % better; over the first 6.5 s the two folds are alike
+    (docs/diagnose.md). ``params`` should be the model that fits all runs
+    best, the nearest to the true motion's sensitivity (the baseline's
+    horizon there was 12.4 s).
     A run whose part before the horizon holds fewer than MIN_REVOLUTIONS crank
     revolutions is compared whole. The fits use the whole runs.
     """
