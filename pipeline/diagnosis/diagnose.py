@@ -545,8 +545,9 @@ def search_round(runs: Sequence[Run], start: Params, config: FitConfig, model: F
     best_fit = min([model, *(c.fit for c in cands)], key=lambda f: f.f)
     ends, end_notes = predictable_ends(runs, config, best_fit.params, settings.workers)
     # never longer than an earlier round's (its model's predictions end there)
-    ends = tuple(_earlier(e, h, r) for e, h, r in zip(ends, model_loo.held_out, runs))
-    end_notes = [n for n, h, r in zip(end_notes, model_loo.held_out, runs) if n and len(h.point_f) == len(r.series)]
+    before = [_compared_until(h, r) for h, r in zip(model_loo.held_out, runs)]
+    ends = tuple(min((e for e in (end, b) if e is not None), default=None) for end, b in zip(ends, before))
+    end_notes = [n for n, b in zip(end_notes, before) if n and b is None]
     model_loo = model_loo.until(ends)
     cands = [rejudge(c, model_loo.held_out, ends) for c in cands]
     cands.sort(key=lambda c: -c.gain)
@@ -556,12 +557,9 @@ def search_round(runs: Sequence[Run], start: Params, config: FitConfig, model: F
     return rnd, ranking, screens, tuple(f"{tag}{n}" for n in (*end_notes, *decision.notes))
 
 
-def _earlier(end: float | None, held: HeldOut, run: Run) -> float | None:
-    """The earlier of ``end`` (s, None: none) and where ``held``'s comparison of ``run`` ends (None: whole)."""
-    last = float(held.exp.t_s[len(held.point_f) - 1]) if len(held.point_f) else math.inf
-    if last < float(run.series.t_s[-1]) or end is not None:
-        return min(last, math.inf if end is None else end)
-    return None
+def _compared_until(held: HeldOut, run: Run) -> float | None:
+    """Where ``held``'s comparison of ``run`` ends, s (None: the whole run)."""
+    return float(held.exp.t_s[len(held.point_f) - 1]) if len(held.point_f) < len(run.series) else None
 
 
 def rejudge(c: Candidate, base_held: Sequence[HeldOut], ends: Sequence[float | None]) -> Candidate:

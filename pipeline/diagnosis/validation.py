@@ -296,10 +296,7 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
         else:
             out.append(run)
             continue
-        try:
-            part = run.series.first_seconds(t_cut, source=run.source)
-        except RigError:  # parted before the crank has moved a grid step
-            part = None
+        part = _first_part(run, t_cut)
         if part is not None and part.length_rad >= MIN_REVOLUTIONS * TWO_PI:
             out.append(replace(run, series=part))
             notes.append(f"{why}: chaotic or not yet settled motion cannot be compared point by point beyond that, "
@@ -314,6 +311,14 @@ def cut_where_parted(runs: Sequence[Run], params: Params, config: FitConfig, lim
                            "comparison is poor") for n in notes]
         return [r if r is not None else runs[i] for i, r in enumerate(out)], notes
     return [r for r in out if r is not None], notes
+
+
+def _first_part(run: Run, t_end_s: float) -> AngleSeries | None:
+    """The run's recorded series up to ``t_end_s`` (s); None if the crank has not moved a grid step by then."""
+    try:
+        return run.series.first_seconds(t_end_s, source=run.source)
+    except RigError:
+        return None
 
 
 def predictable_ends(runs: Sequence[Run], config: FitConfig, params: Params, workers: int | None = None
@@ -346,10 +351,7 @@ def predictable_ends(runs: Sequence[Run], config: FitConfig, params: Params, wor
             ends.append(None)
             notes.append(None)
             continue
-        try:
-            part = run.series.first_seconds(end, source=run.source)
-        except RigError:
-            part = None
+        part = _first_part(run, end)
         if part is None or part.length_rad < MIN_REVOLUTIONS * TWO_PI:
             ends.append(None)
             notes.append(None)
