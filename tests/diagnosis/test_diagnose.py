@@ -586,3 +586,18 @@ def test_held_out_runs_are_compared_up_to_the_horizon_of_the_motion():
     assert (z, gain) == paired_z(cut[:1], cut[1:]) and gain == pytest.approx(0.5) and z > 3
     assert run_gains([cut[0]], [whole[1]]) == (pytest.approx(0.5),)
     assert whole[0].until(None) is whole[0] and whole[0].until(exp.t_s[-1] + 1.0) is whole[0]
+
+
+def test_the_diagnosis_on_two_cores_is_the_one_on_one():
+    """A diagnosis does not depend on the cores it ran on: the simulations of a batch on two threads or one."""
+    runs = [prepare_run(r, CFG, source=str(u)) for r, u in zip(
+        hidden_runs(P.with_effect("phi-offset", delta_phi=0.05), 3.0, seed=5), U0)]
+    settings = DiagnoseSettings(candidates=("phi-offset", "guide-tilt"), refit=2)
+    one, two = (diagnose(runs, P, CFG, replace(settings, workers=w)) for w in (1, 2))
+    assert one.cause == two.cause
+    for a, b in zip(one.rounds, two.rounds):
+        assert [(c.effect, c.fit.f, c.z, c.magnitude, c.fold_magnitudes) for c in a.candidates] == [
+            (c.effect, c.fit.f, c.z, c.magnitude, c.fold_magnitudes) for c in b.candidates]
+    assert [(s.effect, s.f) for s in one.screens] == [(s.effect, s.f) for s in two.screens]
+    assert [c.profile.f for c in one.causes] == [c.profile.f for c in two.causes]
+    assert len(one.rounds) == len(two.rounds) and one.extended_objective == two.extended_objective
