@@ -132,9 +132,15 @@ def main(argv=None) -> int:
                     again = diagnose(runs + [new], P, CFG, settings)
                     row[f"{name}_cause"] = again.cause
                     row[f"{name}_ambiguous"] = list(again.ambiguous)
+                    # each candidate's pooled held-out z and fit z over the model without it, against z_crit
+                    row[f"{name}_z"] = {c.effect: [round(c.z, 2), round(c.fit_z, 1)] for c in again.candidates}
+                    row["z_critical"] = round(again.z_critical, 2)
                     right = again.cause == effect
                     tally[name] += int(right)
                     tally[f"{name}_wrong"] += int(again.cause not in (None, effect))
+                row["first_z"] = {c.effect: [round(c.z, 2), round(c.fit_z, 1)] for c in first.candidates}
+                row["design_pairs"] = {f"{s.truth} true, {s.rival} refitted": round(s.z_paired, 2)
+                                       for s in d.separations}
                 row.update(design=d.description, design_z=d.score, reference_z=d.reference_score, fourth_s=this_s,
                            pooled_need_z=need_z, pooled_need_s=need_s,
                            random_V=u_random, design_seconds=round(d.seconds, 1))

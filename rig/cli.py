@@ -574,7 +574,8 @@ def design_cmd(
     if report is not None:
         data = read_json(report, "diagnosis report")
         models = competitors_from_report(data, start, cfg, str(report))
-        say("telling apart: " + ", ".join(m.name for m in models))
+        say("telling apart: " + ", ".join(m.name for m in models if m.truth) + "; each must also beat "
+            + ", ".join(m.name for m in models if not m.truth))
         result = design_discrimination(recordings, models, cfg, limits, families=names, budget=budget,
                                        progress=progress)
         say(f"proposed: {result.description}; smallest held-out z = {result.score:.3g} "

@@ -44,11 +44,18 @@ __all__ = ["Model", "OldInformation", "old_information", "Separation", "separati
 
 @dataclass(frozen=True, eq=False)
 class Model:
-    """A competing explanation: its name, its parameter set and the fit config it is refitted in."""
+    """A competing explanation: its name, its parameter set and the fit config it is refitted in.
+
+    ``truth=False``: a rival only, never taken for the truth: the model without
+    either candidate, which the true one must beat on the new run as well as
+    its rival (the diagnosis names a cause only if it is significant over the
+    model without it).
+    """
 
     name: str
     params: Params
     config: FitConfig
+    truth: bool = True
 
 
 @dataclass(frozen=True, eq=False)

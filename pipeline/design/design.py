@@ -1,9 +1,10 @@
 """The next run: the profile that best tells competing models apart, or best pins target parameters.
 
 - :func:`design_discrimination`: competing models (the diagnosis's tied
-  candidates) fitted to the runs so far; the profile that maximises the
-  smallest separation between any truth and any rival after the rival's
-  refit, in units of the noise (``criteria.separation``).
+  candidates, and the model without either as a rival only) fitted to the
+  runs so far; the profile that maximises the smallest separation between
+  any truth and any rival after the rival's refit, in units of the noise
+  (``criteria.separation``).
 - :func:`design_precision`: one model; the profile that minimises the sum of
   the targets' squared relative standard errors after the run (A-optimal on
   relative errors, ``criteria.precision``).
@@ -96,7 +97,7 @@ def _separations(profile: VoltageProfile, infos: Sequence[OldInformation], limit
             return None, {}
         preds[info.model.name] = p
     out = []
-    for truth in infos:
+    for truth in (i for i in infos if i.model.truth):
         for rival in infos:
             if rival is truth:
                 continue
@@ -110,8 +111,9 @@ def _separations(profile: VoltageProfile, infos: Sequence[OldInformation], limit
 def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: FitConfig, limits: Limits, *,
                           families: Sequence[str] | None = None, budget: int = 20,
                           progress: Callable[[str], None] | None = None) -> Design:
-    """The profile that best separates every pair of ``models`` (each fitted to ``runs``)."""
-    if len(models) < 2:
+    """The profile that best separates every ``models``' truth from every other model (each fitted to ``runs``;
+    a model with ``truth=False`` is a rival only)."""
+    if sum(m.truth for m in models) < 2:
         raise RigError("discriminating needs two models at least", field="--report")
     t0 = time.perf_counter()
     say = progress or (lambda text: None)
@@ -302,12 +304,16 @@ def design_json(design: Design) -> dict:
 
 
 def competitors_from_report(report: dict, start: Params, config: FitConfig, source: str = "report") -> list[Model]:
-    """The models a diagnosis's report could not tell apart, each as it was fitted.
+    """The models a diagnosis's report could not tell apart, each as it was fitted, and the model without them.
 
     The last round's tied candidates (``ambiguous``); without a tie, its two
     candidates of largest held-out gain. Each is the round's base model (the
     causes named before it, with their fitted values, on ``start``) plus the
-    candidate's effect at its fitted values.
+    candidate's effect at its fitted values. Last, that base model itself as a
+    rival only (``truth=False``): a run on which the true candidate predicts
+    no better than the model without it lowers the diagnosis's pooled z of
+    that candidate, however well it tells the two candidates apart (seen: a
+    run designed on the two alone left four-run diagnoses naming nothing).
     """
     from pipeline.fit.space import with_values
 
@@ -334,4 +340,6 @@ def competitors_from_report(report: dict, start: Params, config: FitConfig, sour
     cfg = config
     for effect in base.effects:
         cfg = cfg.with_effect(effect)
-    return [Model(n, base.with_effect(n, **cands[n]["params"]), cfg.with_effect(n)) for n in tied]
+    null = "baseline" + (" with " + ", ".join(base.effects) if base.effects else "")
+    return [*(Model(n, base.with_effect(n, **cands[n]["params"]), cfg.with_effect(n)) for n in tied),
+            Model(null, base, cfg, truth=False)]

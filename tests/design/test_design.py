@@ -214,7 +214,11 @@ def test_rig_design_tells_two_candidates_apart_from_a_report_and_says_what_the_p
                                  "--duration", "6", "--families", "step", "--budget", "3", "--out", str(out)])
     assert r.exit_code == 0, r.output
     d = json.loads(out.with_suffix(".json").read_text())
-    assert d["goal"] == "discriminate" and {s["rival"] for s in d["separations"]} == {"air-drag", "pivot-stribeck"}
+    # each candidate against the other and against the model without either, which is never the truth
+    assert d["goal"] == "discriminate" and sorted((s["truth"], s["rival"]) for s in d["separations"]) == [
+        ("air-drag", "baseline"), ("air-drag", "pivot-stribeck"), ("pivot-stribeck", "air-drag"),
+        ("pivot-stribeck", "baseline")]
+    assert "each must also beat baseline" in r.output
     assert d["score"] == pytest.approx(min(s["z_paired"] for s in d["separations"]))
     assert d["pooled_need_z"] == pytest.approx(3.4 * 2.0)   # four runs pooled by Stouffer's rule
     if d["score"] < d["pooled_need_z"]:
