@@ -33,7 +33,8 @@ import numpy as np
 from model.errors import RigError
 from model.files import read_toml, refuse_existing, write_text
 from model.voltage import VoltageProfile
-from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, InitialConditions, Recording,
+from pipeline.data.initial import INITIAL_WINDOW_S, read_initial_state
+from pipeline.data.recording import (PARTIAL_SUFFIX, AcquisitionStats, EncoderResolution, Recording,
                                 RecordingMeta, RecordingWriter, RunNotes, library_versions, software_version, utc_now,
                                 write_recording)
 from rig.config import MAX_SLEW_STEP_S, EncoderAxis, RigConfig, rig_config_from_toml, toml_tables
@@ -46,7 +47,6 @@ TRUTH_SUFFIX = ".truth.toml"
 EXIT_CODES = {"complete": 0, "interrupted": 130, "disconnected": 3, "error": 4}
 MIN_COMMAND_INTERVAL_S = 0.02  # host time between two setpoints (a SCPI command and its error check)
 SETPOINT_STEP_V = 0.001  # the supply is told volts with 3 decimals
-INITIAL_WINDOW_S = 0.02  # device time over which the initial angular velocities are fitted
 STATUS_INTERVAL_S = 0.25  # live display updates, host time
 RAWLOG_FORMAT = "pendulum-rig raw log"
 
@@ -169,37 +169,6 @@ class SampleBuilder:
         if not self._cmd_t:
             return VoltageProfile((0.0,), (0.0,))
         return VoltageProfile.steps(self._cmd_t, self._cmd_u)
-
-
-def initial_state(time_s, theta_rad, phi_rad, window_s: float = INITIAL_WINDOW_S,
-                  counts_per_rev: tuple[int, int] | None = None) -> InitialConditions | None:
-    """The state at the first sample: its angles (rad), and velocities (rad/s) fitted over window_s.
-
-    A least-squares line through the samples of the first window_s seconds (at
-    least two); None with fewer than two samples. An angle whose samples over
-    the window span no more than one encoder count (``counts_per_rev``:
-    theta's and phi's) is at rest as far as the encoder can tell: its velocity
-    is 0 and its angle the window's mean. A rig at rest on a count boundary
-    flickers between two counts; a line through one such flip within 20 ms
-    read 0.054 rad/s, from which the -10.8 V step, sensitive to its start,
-    was predicted 300 times the noise's F_O off by the true model.
-    """
-    t = np.asarray(time_s)
-    n = max(2, int(np.searchsorted(t, t[0] + window_s, side="right"))) if len(t) else 0
-    if len(t) < 2:
-        return None
-    t = t[:n] - t[0]
-    out = []
-    for k, angle in enumerate((theta_rad, phi_rad)):
-        a = np.asarray(angle)[:n]
-        slope = float(np.polyfit(t, a, 1)[0])
-        step = 2.0 * math.pi / counts_per_rev[k] if counts_per_rev else 0.0
-        if float(np.ptp(a)) <= 1.000001 * step:
-            out.append((float(np.mean(a)), 0.0))
-        else:
-            out.append((float(a[0]), slope))
-    (th, thd), (ph, phd) = out
-    return InitialConditions(th, ph, thd, phd)
 
 
 def _stats(c: Counts) -> AcquisitionStats:
@@ -643,7 +612,7 @@ class _Run:
         if self.writer is not None:
             return
         cat = {k: np.concatenate([p[k] for p in self.pending]) for k in self.pending[0]} if self.pending else None
-        initial = (initial_state(cat["time_s"], cat["theta_rad"], cat["phi_rad"],
+        initial = (read_initial_state(cat["time_s"], cat["theta_rad"], cat["phi_rad"],
                                  counts_per_rev=tuple(self.header["counts_per_rev"])) if cat else None)
         meta = _meta(self.header, "interrupted", self.first_ticks, initial, AcquisitionStats(), "")
         self.writer = RecordingWriter(self.out, meta, counts=True, force=self.force)
@@ -739,7 +708,7 @@ def recording_from_rawlog(path) -> tuple[Recording, bool, int]:
     names = ("time_s", "theta_rad", "phi_rad", "voltage_V", "theta_counts", "phi_counts")
     cat = {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0, dtype=np.int64 if "counts" in k else float)
            for k in names}
-    initial = initial_state(cat["time_s"], cat["theta_rad"], cat["phi_rad"], h["initial_window_s"],
+    initial = read_initial_state(cat["time_s"], cat["theta_rad"], cat["phi_rad"], h["initial_window_s"],
                             tuple(h["counts_per_rev"]))
     meta = _meta(h, status or "interrupted", first_ticks, initial, _stats(counts),
                  builder.applied_profile().to_json())

@@ -29,6 +29,7 @@ from model.errors import RigError
 from model.integrate import map_threads, simulate
 from model.params import Params
 from model.voltage import VoltageProfile
+from pipeline.data.initial import INITIAL_WINDOW_S, read_initial_state
 from pipeline.data.noise import recording_steps
 from pipeline.data.recording import Recording, read_recording
 from pipeline.data.signals import AngleSeries, angle_series
@@ -214,6 +215,29 @@ def first_harmful_gap(rec: Recording) -> Gap | None:
     return None
 
 
+def _at_rest_where_the_encoders_held(rec: Recording, initial: tuple) -> tuple[tuple, list[str]]:
+    """``initial`` with each angle the encoders show at rest (``read_initial_state``) but ``meta.initial`` gives a
+    speed taken as at rest; and the names of the angles so mended.
+
+    Acquired recordings only (``meta.stats``): a simulated one stores the state it was started from, which a
+    slow start of a few mrad/s, below what the encoders show in the window, still is.
+    """
+    enc = rec.meta.encoder
+    if enc is None or rec.meta.stats is None or len(rec) < 2:
+        return initial, []
+    read = read_initial_state(rec.time_s, rec.theta_rad, rec.phi_rad,
+                              counts_per_rev=(enc.theta_counts_per_rev, enc.phi_counts_per_rev))
+    th, ph, thd, phd = initial
+    mended = []
+    if read.theta_dot_rad_s == 0.0 and thd != 0.0:
+        th, thd = read.theta_rad, 0.0
+        mended.append("theta")
+    if read.phi_dot_rad_s == 0.0 and phd != 0.0:
+        ph, phd = read.phi_rad, 0.0
+        mended.append("phi")
+    return (th, ph, thd, phd), mended
+
+
 def prepare_run(rec: Recording, config, source: str = "") -> Run:
     """A recording with its voltage profile, initial state and angle series (see docs/identify.md).
 
@@ -225,7 +249,10 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
       recording's clock.
     - Initial state: ``meta.initial`` if present, else the first samples at
       rest: theta and phi of sample 0, both speeds 0 (all of the paper's runs
-      start from rest). A profile read from the samples of a run that starts
+      start from rest). A speed in ``meta.initial`` of an angle whose encoder
+      held within one count over the first ``INITIAL_WINDOW_S`` is taken as 0,
+      the angle the window's mean (``pipeline.data.initial``), with a note
+      (acquired recordings; earlier acquisitions stored a line's slope there). A profile read from the samples of a run that starts
       at rest has 0 V before its first sample (the drive starts with the run).
     - The filter of both the recording and its simulation starts settled at the
       initial crank speed (0 at rest), and the angle grid starts at the initial
@@ -253,6 +280,14 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
         ic = meta.initial
         initial = (ic.theta_rad, ic.phi_rad, ic.theta_dot_rad_s, ic.phi_dot_rad_s)
         irule = "meta.initial"
+        initial, mended = _at_rest_where_the_encoders_held(rec, initial)
+        if mended:
+            irule = f"meta.initial, {' and '.join(mended)} read again at rest"
+            notes.append(f"meta.initial gives {' and '.join(f'{n}_dot' for n in mended)} = "
+                         + ", ".join(f"{getattr(ic, f'{n}_dot_rad_s'):.3g} rad/s" for n in mended)
+                         + f", but the encoder did not move by more than one count over the first "
+                         f"{INITIAL_WINDOW_S * 1e3:g} ms: taken as at rest (an acquisition before 2026-12-22 "
+                         "fitted a line through a count's flicker)")
     else:
         initial = (float(rec.theta_rad[0]), float(rec.phi_rad[0]), 0.0, 0.0)
         irule = "first sample, at rest"

@@ -28,7 +28,7 @@ from model.integrate import simulate
 from model.params import paper_params, params_to_toml
 from model.voltage import VoltageProfile
 from pipeline.data.recording import PARTIAL_SUFFIX, read_recording
-from rig.acquire import (EXIT_CODES, DeviceClock, acquire, dry_run, initial_state, load_truth, longest_slew_step_s,
+from rig.acquire import (EXIT_CODES, DeviceClock, acquire, dry_run, load_truth, longest_slew_step_s,
                          rawlog_path, recording_from_rawlog, recover, truth_path)
 from rig.config import load_rig_config, rig_config_from_toml
 from rig.rawlog import CHUNK, EVENT, RawLogWriter, read_rawlog
@@ -621,24 +621,7 @@ def test_the_raw_log_survives_a_torn_last_record_and_refuses_other_files(tmp_pat
 # ------------------------------------------------------------------ pieces
 
 
-def test_initial_state_fits_a_line_and_the_clock_never_runs_back():
-    t = np.arange(100) / RATE
-    ic = initial_state(t, 0.3 - 2.0 * t, -0.1 + 0.5 * t)
-    assert (ic.theta_rad, ic.phi_rad) == (0.3, -0.1)
-    assert ic.theta_dot_rad_s == pytest.approx(-2.0, rel=1e-9) and ic.phi_dot_rad_s == pytest.approx(0.5, rel=1e-9)
-    assert initial_state(t[:1], t[:1], t[:1]) is None
-    # at rest on a count boundary, phi's reading flips by one count within the window and theta's holds: the line
-    # through that flip (0.05 rad/s) is the encoder's, not a motion
-    q = 2 * np.pi / 4096
-    t = np.arange(int(0.02 * RATE) + 1) / RATE
-    phi = np.where(t < 0.006, -0.5 * q, 0.5 * q)
-    loose = initial_state(t, np.full(len(t), 1.5 * q), phi)
-    assert abs(loose.phi_dot_rad_s) > 0.02   # without the resolution, what a line says
-    ic = initial_state(t, np.full(len(t), 1.5 * q), phi, counts_per_rev=(4096, 4096))
-    assert (ic.theta_dot_rad_s, ic.phi_dot_rad_s) == (0.0, 0.0)
-    assert ic.theta_rad == pytest.approx(1.5 * q) and abs(ic.phi_rad) < 0.5 * q
-    moving = initial_state(t, 0.3 - 2.0 * t, phi + 0.5 * t, counts_per_rev=(4096, 4096))   # a turning crank
-    assert moving.theta_dot_rad_s == pytest.approx(-2.0) and moving.theta_rad == 0.3
+def test_the_device_clock_never_runs_back():
     clock = DeviceClock(RATE, ratio=4.0)  # a simulated rig at speed 4
     assert clock.now(0.0) is None
     clock.update(10.0, 1.0)
