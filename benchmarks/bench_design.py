@@ -122,7 +122,6 @@ def main(argv=None) -> int:
                 models = competitors_from_report(report_json(first, None), P, CFG)
                 families = ("step", "two-levels", "ramp", "levels")
                 d, need_z, need_s = design_long_enough(runs, models, CFG, limits, first.z_critical,
-                                                       noise_sd=first.noise_objective_sd,
                                                        max_s=MAX_NEED_S if by_need else 0.0, budget=args.budget,
                                                        families=families)
                 this_s = d.duration_s
@@ -142,7 +141,6 @@ def main(argv=None) -> int:
                 row["first_z"] = {c.effect: [round(c.z, 2), round(c.fit_z, 1)] for c in first.candidates}
                 row["design_pairs"] = {f"{s.truth} true, {s.rival} refitted": round(s.z_paired, 2)
                                        for s in d.separations}
-                row["design_fit_z"] = {k: round(v, 2) for k, v in d.fit_z.items()}
                 row.update(design=d.description, design_z=d.score, reference_z=d.reference_score, fourth_s=this_s,
                            pooled_need_z=need_z, pooled_need_s=need_s,
                            random_V=u_random, design_seconds=round(d.seconds, 1))

@@ -1,7 +1,6 @@
 """The `rig` command line: one thin command per job, each calling one library function."""
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -577,14 +576,10 @@ def design_cmd(
         models = competitors_from_report(data, start, cfg, str(report))
         say("telling apart: " + ", ".join(m.name for m in models if m.truth) + "; each must also beat "
             + ", ".join(m.name for m in models if not m.truth))
-        noise_sd = data.get("noise_objective_sd")
         result = design_discrimination(recordings, models, cfg, limits, families=names, budget=budget,
-                                       noise_sd=float(noise_sd) if noise_sd is not None else math.nan,
                                        progress=progress)
-        say(f"proposed: {result.description}; score (the smallest held-out z, or predicted fit z x sqrt(runs + 1)) "
-            f"{result.score:.3g} (reference, {result.reference_description}: {result.reference_score:.3g})")
-        for name, fz in result.fit_z.items():
-            say(f"  {name} true: its fit z over the model without it, on all runs with this one, about {fz:.3g}")
+        say(f"proposed: {result.description}; smallest held-out z = {result.score:.3g} "
+            f"(reference, {result.reference_description}: {result.reference_score:.3g})")
         for s in result.separations:
             say(f"  {s.truth} true, {s.rival} refitted: the diagnosis's held-out z on this run {s.z_paired:.3g} "
                 f"(F_O integral {s.leftover:.3g} rad left of {s.raw:.3g} before its refit; the noise's "

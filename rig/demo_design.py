@@ -107,11 +107,10 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     t = time.perf_counter()
     models = competitors_from_report(report1, paper_params(), config)
     design, _, _ = design_long_enough(runs, models, config, limits, first.z_critical, max_s=MAX_DESIGNED_S,
-                                      budget=budget, noise_sd=first.noise_objective_sd,
-                                      progress=lambda s: say(f"    {s}"))
+                                      budget=budget, progress=lambda s: say(f"    {s}"))
     write_text(out / "next.toml", profile_toml(design, "rig demo --design, part 1"), force=True)
     save_figure(plot_design(design), out / "design.png", force=True)
-    say(f"    proposed: {design.description}; score {design.score:.3g} "
+    say(f"    proposed: {design.description}; smallest held-out z = {design.score:.3g} "
         f"(reference {design.reference_description}: {design.reference_score:.3g})")
     clock["design"] = time.perf_counter() - t
 

@@ -22,8 +22,7 @@ _WHERE = {
                  "precision"),
     "profile_search": ("search", "SearchResult", "Tried"),
     "design": ("Design", "design_discrimination", "design_long_enough", "design_precision", "reference_profile", "design_json",
-               "profile_toml", "competitors_from_report", "undetermined", "pooled_need", "decisive_z",
-               "discrimination_score", "predicted_fit_z"),
+               "profile_toml", "competitors_from_report", "undetermined", "pooled_need", "decisive_z"),
     "plots": ("plot_design",),
 }
 

@@ -38,8 +38,8 @@ from pipeline.fit.least_squares import (forward_jacobian, integrated_autocorrela
                                         standard_errors)
 from pipeline.fit.objective import Objective, trapezoid_weights
 
-__all__ = ["Model", "OldInformation", "old_information", "Separation", "separation", "pooled_fit_z", "Precision",
-           "precision", "absorbed_leftover"]
+__all__ = ["Model", "OldInformation", "old_information", "Separation", "separation", "Precision", "precision",
+           "absorbed_leftover"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,8 +56,6 @@ class Model:
     params: Params
     config: FitConfig
     truth: bool = True
-    fit_gain: float = math.nan     # F_O it gained over the model without it on the runs so far (the diagnosis's
-                                   # fit_gain, all runs; NaN: not known)
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,7 +110,6 @@ class Separation:
     z: float               # the rival's expected excess over the truth on noisy data, over its noise sd
     z_paired: float        # the diagnosis's held-out z of the truth over the rival on one predicted noisy run
                            # (NaN: under four revolutions, which the diagnosis cannot use)
-    length_rad: float = math.nan   # the new run's L (Eq. 8's denominator), rad
 
 
 def separation(truth: Prediction, truth_name: str, rival: OldInformation, config: FitConfig) -> Separation | None:
@@ -128,27 +125,7 @@ def separation(truth: Prediction, truth_name: str, rival: OldInformation, config
     left = r + J @ d
     noise = _noise_vector(truth, config)
     return Separation(truth_name, rival.model.name, float(r @ r), float(left @ left), float(noise @ noise),
-                      expected_excess_z(left, noise), paired_excess_z(left, noise, truth.clean.step_rad),
-                      float(obj.lengths.sum()))
-
-
-def pooled_fit_z(fit_gain: float, old_length_rad: float, to_null: Separation, noise_sd: float) -> float:
-    """The diagnosis's fit z of a true candidate over the model without it, on the runs so far and the new one.
-
-    fit_z = (F_O gain over the null model) / (the noise F_O's standard
-    deviation), all runs in one F_O: the old runs' gain ``fit_gain`` (F_O, on
-    old runs of total length ``old_length_rad``) and the new run's, what the
-    null model's refit leaves of the candidate's predicted motion
-    (``to_null.leftover``, F_O's integral, rad). The noise's F_O over the runs
-    so far has the standard deviation ``noise_sd``; its integral's variance
-    grows as the length does. So fit_z = (fit_gain L_old + S_new) /
-    (noise_sd sqrt(L_old (L_old + L_new))). NaN where the old gain or the noise
-    is not known.
-    """
-    L_old, L_new = float(old_length_rad), float(to_null.length_rad)
-    if not (math.isfinite(fit_gain) and noise_sd > 0 and L_old > 0 and math.isfinite(L_new)):
-        return math.nan
-    return (fit_gain * L_old + to_null.leftover) / (noise_sd * math.sqrt(L_old * (L_old + L_new)))
+                      expected_excess_z(left, noise), paired_excess_z(left, noise, truth.clean.step_rad))
 
 
 def expected_excess_z(left: np.ndarray, noise: np.ndarray) -> float:

@@ -26,16 +26,15 @@ from model.errors import RigError
 from model.params import Params
 from model.voltage import VoltageProfile
 from pipeline.data.runs import Run
-from pipeline.design.criteria import (Model, OldInformation, Precision, Separation, old_information, pooled_fit_z,
-                                      precision, separation)
+from pipeline.design.criteria import (Model, OldInformation, Precision, Separation, old_information, precision,
+                                      separation)
 from pipeline.design.families import FAMILIES, Family, Limits, slew_limited
 from pipeline.design.prediction import NoiseModel, noise_model, predict
 from pipeline.design.profile_search import FAILED, SearchResult, search
 from pipeline.fit.config import FitConfig
 
 __all__ = ["Design", "design_discrimination", "design_long_enough", "design_precision", "reference_profile", "design_json", "pooled_need",
-           "decisive_z", "discrimination_score", "predicted_fit_z", "profile_toml", "competitors_from_report",
-           "undetermined"]
+           "decisive_z", "profile_toml", "competitors_from_report", "undetermined"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,8 +58,6 @@ class Design:
     noise: NoiseModel | None = None
     seconds: float = 0.0
     notes: tuple[str, ...] = ()                       # what the numbers cannot be trusted for
-    fit_z: dict = field(default_factory=dict)         # discriminate: truth -> its predicted fit z over the model
-                                                      # without it, on the runs so far and the new one
 
 
 def decisive_z(seps: Sequence[Separation]) -> float:
@@ -111,43 +108,11 @@ def _separations(profile: VoltageProfile, infos: Sequence[OldInformation], limit
     return tuple(out), preds
 
 
-def predicted_fit_z(seps: Sequence[Separation], infos: Sequence[OldInformation], noise_sd: float) -> dict:
-    """Each truth's :func:`criteria.pooled_fit_z` over the rival-only model (NaN where it is not known)."""
-    nulls = {i.model.name: i for i in infos if not i.model.truth}
-    out = {}
-    for info in (i for i in infos if i.model.truth):
-        to_null = [s for s in seps if s.truth == info.model.name and s.rival in nulls]
-        out[info.model.name] = min((pooled_fit_z(info.model.fit_gain, nulls[s.rival].length_rad, s, noise_sd)
-                                    for s in to_null), default=math.nan)
-    return out
-
-
-def discrimination_score(seps: Sequence[Separation] | None, infos: Sequence[OldInformation], noise_sd: float,
-                         n_runs: int) -> float:
-    """The criterion: :func:`decisive_z`, and, where it is known, each truth's predicted fit z over the model
-    without it times sqrt(n_runs + 1), whichever is smaller.
-
-    The diagnosis names a candidate only with both its held-out z and its fit z
-    above z_crit. The held-out z of one new run must reach z_crit sqrt(n + 1)
-    (:func:`pooled_need`) where the old runs add nothing; the fit z is pooled
-    over all runs in one F_O (``criteria.pooled_fit_z``), so its pass mark is
-    z_crit itself, scaled here to the held-out one's. Seen on
-    ``benchmarks/bench_design.py``: three-run diagnoses with held-out z 4.6-5.8
-    (above 3.29) that named nothing, the candidates' fit z 0.5-1.5.
-    """
-    if seps is None:
-        return FAILED
-    z = decisive_z(seps)
-    fits = [v for v in predicted_fit_z(seps, infos, noise_sd).values() if math.isfinite(v)]
-    return min([z, *(math.sqrt(n_runs + 1) * v for v in fits)]) if math.isfinite(z) else z
-
-
 def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: FitConfig, limits: Limits, *,
-                          families: Sequence[str] | None = None, budget: int = 20, noise_sd: float = math.nan,
+                          families: Sequence[str] | None = None, budget: int = 20,
                           progress: Callable[[str], None] | None = None) -> Design:
     """The profile that best separates every ``models``' truth from every other model (each fitted to ``runs``;
-    a model with ``truth=False`` is a rival only); ``noise_sd``: the standard deviation of the noise's F_O on
-    ``runs`` (the diagnosis's ``noise_objective_sd``), for the predicted fit z (:func:`discrimination_score`)."""
+    a model with ``truth=False`` is a rival only)."""
     if sum(m.truth for m in models) < 2:
         raise RigError("discriminating needs two models at least", field="--report")
     t0 = time.perf_counter()
@@ -158,18 +123,18 @@ def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: 
 
     def score(profile):
         seps, _ = _separations(profile, infos, limits, config, noise)
-        return discrimination_score(seps, infos, noise_sd, len(runs))
+        return FAILED if seps is None else decisive_z(seps)
 
     ref_profile, ref_words = reference_profile(runs, limits)
     ref_seps, _ = _separations(ref_profile, infos, limits, config, noise)
-    ref_score = discrimination_score(ref_seps, infos, noise_sd, len(runs)) if ref_seps else math.nan
-    say(f"reference ({ref_words}): score {ref_score:.3g}")
+    say(f"reference ({ref_words}): smallest held-out z = {decisive_z(ref_seps) if ref_seps else math.nan:.3g}")
     found = search(score, _families(families), limits, budget, say)
     seps, preds = _separations(found.profile, infos, limits, config, noise)
     return Design("discriminate", found.family.name, found.family.describe(np.array(found.z), limits),
-                  found.profile, limits.duration_s, found.score, ref_words, ref_score, separations=seps or (),
+                  found.profile, limits.duration_s, found.score, ref_words,
+                  decisive_z(ref_seps) if ref_seps else math.nan, separations=seps or (),
                   reference_separations=ref_seps or (), search=found, predictions=preds, noise=noise,
-                  seconds=time.perf_counter() - t0, fit_z=predicted_fit_z(seps, infos, noise_sd) if seps else {})
+                  seconds=time.perf_counter() - t0)
 
 
 def _precision_score(p: Precision | None) -> float:
@@ -181,21 +146,19 @@ def _precision_score(p: Precision | None) -> float:
 
 def design_long_enough(runs: Sequence[Run], models: Sequence[Model], config: FitConfig, limits: Limits,
                        z_crit: float, *, max_s: float = 60.0, budget: int = 20, families: Sequence[str] | None = None,
-                       noise_sd: float = math.nan, progress: Callable[[str], None] | None = None
-                       ) -> tuple[Design, float, float]:
+                       progress: Callable[[str], None] | None = None) -> tuple[Design, float, float]:
     """:func:`design_discrimination` at ``limits.duration_s``, and again at the length :func:`pooled_need` asks
     for (whole seconds, at most ``max_s``) if the first falls short: what a user following rig design's advice
     does. Returns the design (its ``duration_s`` the length to record) and the first design's (need z, need s)."""
     say = progress or (lambda text: None)
-    design = design_discrimination(runs, models, config, limits, families=families, budget=budget,
-                                   noise_sd=noise_sd, progress=say)
+    design = design_discrimination(runs, models, config, limits, families=families, budget=budget, progress=say)
     need, need_s = pooled_need(design.score, len(runs), z_crit, limits.duration_s)
     if design.score < need and need_s <= max_s:
         longer = float(math.ceil(need_s))
         say(f"at {limits.duration_s:g} s it reaches z = {design.score:.3g}; pooled with {len(runs)} runs the "
             f"diagnosis needs about {need:.3g}: designed again for {longer:g} s")
         design = design_discrimination(runs, models, config, replace(limits, duration_s=longer), families=families,
-                                       budget=budget, noise_sd=noise_sd, progress=say)
+                                       budget=budget, progress=say)
     return design, need, need_s
 
 
@@ -295,10 +258,6 @@ def pooled_need(score: float, n_runs: int, z_crit: float, duration_s: float) -> 
     return need, duration_s * max(1.0, (need / score) ** 2)
 
 
-def _finite_or_none(v: float):
-    return float(v) if math.isfinite(v) else None
-
-
 def _sep_json(s: Separation) -> dict:
     return dict(truth=s.truth, rival=s.rival, raw_rad=s.raw, leftover_rad=s.leftover, noise_rad=s.noise, z=s.z,
                 z_paired=s.z_paired)
@@ -320,9 +279,7 @@ def design_json(design: Design) -> dict:
     if design.goal == "discriminate":
         out["score_means"] = ("the smallest, over (truth, rival) pairs, of the diagnosis's held-out z of the truth "
                               "over the refitted rival on the predicted noisy run (z_paired; z is the likelihood-"
-                              "ratio separation, for reference), and of each truth's predicted fit z over the "
-                              "model without it on all runs (fit_z) times sqrt(runs so far + 1)")
-        out["fit_z"] = {k: _finite_or_none(v) for k, v in design.fit_z.items()}
+                              "ratio separation, for reference)")
         out["separations"] = [_sep_json(s) for s in design.separations]
         out["reference_separations"] = [_sep_json(s) for s in design.reference_separations]
     else:
@@ -384,7 +341,5 @@ def competitors_from_report(report: dict, start: Params, config: FitConfig, sour
     for effect in base.effects:
         cfg = cfg.with_effect(effect)
     null = "baseline" + (" with " + ", ".join(base.effects) if base.effects else "")
-    return [*(Model(n, base.with_effect(n, **cands[n]["params"]), cfg.with_effect(n),
-                    fit_gain=float(cands[n]["fit_gain"]) if cands[n].get("fit_gain") is not None else math.nan)
-              for n in tied),
+    return [*(Model(n, base.with_effect(n, **cands[n]["params"]), cfg.with_effect(n)) for n in tied),
             Model(null, base, cfg, truth=False)]

@@ -204,11 +204,9 @@ def test_rig_design_proposes_a_run_for_a_parameter_and_refuses_bad_input(tmp_pat
 def test_rig_design_tells_two_candidates_apart_from_a_report_and_says_what_the_pooled_diagnosis_needs(tmp_path):
     # the smallest report rig design reads: the last round's tie and each candidate's fitted values
     paths = [write_recording(tmp_path / f"r{u}.h5", rec) for u, rec in zip(U0, noisy_runs(P, 6.0, seed=5))]
-    report = {"noise_objective_sd": 1e-8,
-              "rounds": [{"base_effects": [], "ambiguous": ["air-drag", "pivot-stribeck"], "z_critical": 3.4,
-                          "candidates": [{"name": "air-drag", "gain": 0.1, "params": {"c_a": 2e-6, "r_a": 0.1},
-                                          "fit_gain": 2e-8},
-                                         {"name": "pivot-stribeck", "gain": 0.1, "fit_gain": 1e-8,
+    report = {"rounds": [{"base_effects": [], "ambiguous": ["air-drag", "pivot-stribeck"], "z_critical": 3.4,
+                          "candidates": [{"name": "air-drag", "gain": 0.1, "params": {"c_a": 2e-6, "r_a": 0.1}},
+                                         {"name": "pivot-stribeck", "gain": 0.1,
                                           "params": {"M_st": 2e-3, "v_st": 1.0}}]}]}
     (tmp_path / "report.json").write_text(json.dumps(report))
     out = tmp_path / "next.toml"
@@ -221,11 +219,7 @@ def test_rig_design_tells_two_candidates_apart_from_a_report_and_says_what_the_p
         ("air-drag", "baseline"), ("air-drag", "pivot-stribeck"), ("pivot-stribeck", "air-drag"),
         ("pivot-stribeck", "baseline")]
     assert "each must also beat baseline" in r.output
-    # the score: the smallest held-out z of a pair, or a candidate's predicted fit z over the model without it
-    # times sqrt(4) (its pass mark z_crit, the held-out one's z_crit sqrt(4)), whichever is smaller
-    assert set(d["fit_z"]) == {"air-drag", "pivot-stribeck"}
-    assert d["score"] == pytest.approx(min([s["z_paired"] for s in d["separations"]]
-                                           + [2.0 * z for z in d["fit_z"].values()]))
+    assert d["score"] == pytest.approx(min(s["z_paired"] for s in d["separations"]))
     assert d["pooled_need_z"] == pytest.approx(3.4 * 2.0)   # four runs pooled by Stouffer's rule
     if d["score"] < d["pooled_need_z"]:
         assert "expect it not to settle" in r.output
@@ -249,18 +243,3 @@ def test_a_parameter_at_its_bound_gets_a_note_that_its_standard_error_says_littl
     assert note.startswith("I_b = 1.05e-09 is at its lower bound (1e-09)")
     assert at_bound(Model("paper", paper_params(), config), ["I_b"]) == []
     assert at_bound(at_floor, ["K_M"]) == [], "only the targets asked for"
-
-
-def test_the_predicted_fit_z_pools_the_old_gain_and_the_new_runs_leftover_over_the_noise_of_all_runs():
-    from pipeline.design.criteria import Separation, pooled_fit_z
-
-    def to_null(leftover, length):
-        return Separation("a", "baseline", 0.0, leftover, 0.0, 0.0, 0.0, length)
-
-    sd, L = 1e-8, 300.0
-    assert pooled_fit_z(2e-8, L, to_null(0.0, 0.0), sd) == pytest.approx(2.0)          # no new run: the old fit z
-    # a new run as long as the old ones that shows nothing: the same gain over a noise sqrt(2) as wide
-    assert pooled_fit_z(2e-8, L, to_null(0.0, L), sd) == pytest.approx(2.0 / np.sqrt(2.0))
-    # one that shows the effect: its leftover (F_O's integral) adds to the old gain's integral
-    assert pooled_fit_z(2e-8, L, to_null(6e-6, L), sd) == pytest.approx((2e-8 * L + 6e-6) / (sd * L * np.sqrt(2.0)))
-    assert np.isnan(pooled_fit_z(float("nan"), L, to_null(6e-6, L), sd))                 # no old gain known
