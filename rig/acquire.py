@@ -613,7 +613,7 @@ class _Run:
             return
         cat = {k: np.concatenate([p[k] for p in self.pending]) for k in self.pending[0]} if self.pending else None
         initial = (read_initial_state(cat["time_s"], cat["theta_rad"], cat["phi_rad"],
-                                 counts_per_rev=tuple(self.header["counts_per_rev"])) if cat else None)
+                                      counts_per_rev=tuple(self.header["counts_per_rev"])) if cat else None)
         meta = _meta(self.header, "interrupted", self.first_ticks, initial, AcquisitionStats(), "")
         self.writer = RecordingWriter(self.out, meta, counts=True, force=self.force)
         if cat is not None:
@@ -709,7 +709,7 @@ def recording_from_rawlog(path) -> tuple[Recording, bool, int]:
     cat = {k: np.concatenate([p[k] for p in parts]) if parts else np.zeros(0, dtype=np.int64 if "counts" in k else float)
            for k in names}
     initial = read_initial_state(cat["time_s"], cat["theta_rad"], cat["phi_rad"], h["initial_window_s"],
-                            tuple(h["counts_per_rev"]))
+                                 tuple(h["counts_per_rev"]))
     meta = _meta(h, status or "interrupted", first_ticks, initial, _stats(counts),
                  builder.applied_profile().to_json())
     return Recording(meta=meta, **cat), status is not None, log.torn_bytes

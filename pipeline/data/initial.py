@@ -19,7 +19,7 @@ INITIAL_WINDOW_S = 0.02
 
 
 def read_initial_state(time_s, theta_rad, phi_rad, window_s: float = INITIAL_WINDOW_S,
-                  counts_per_rev: tuple[int, int] | None = None) -> InitialConditions | None:
+                       counts_per_rev: tuple[int, int] | None = None) -> InitialConditions | None:
     """The state at the first sample: its angles (rad), and velocities (rad/s) fitted over window_s.
 
     A least-squares line through the samples of the first window_s seconds (at

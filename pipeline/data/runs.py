@@ -252,8 +252,9 @@ def prepare_run(rec: Recording, config, source: str = "") -> Run:
       start from rest). A speed in ``meta.initial`` of an angle whose encoder
       held within one count over the first ``INITIAL_WINDOW_S`` is taken as 0,
       the angle the window's mean (``pipeline.data.initial``), with a note
-      (acquired recordings; earlier acquisitions stored a line's slope there). A profile read from the samples of a run that starts
-      at rest has 0 V before its first sample (the drive starts with the run).
+      (acquired recordings; earlier acquisitions stored a line's slope
+      there). A profile read from the samples of a run that starts at rest
+      has 0 V before its first sample (the drive starts with the run).
     - The filter of both the recording and its simulation starts settled at the
       initial crank speed (0 at rest), and the angle grid starts at the initial
       crank angle (theta_0 of Eq. 8).
