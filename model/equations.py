@@ -26,7 +26,7 @@ from model.layout import (A, ANY_FORCE, B, B1, C_B, C_O, C_S, D_AM, D_AMB, D_AMR
                           GRAV, I_B, I_O, K_M, M, M_B, R, SLOT, TAU_E, pack)
 from model.params import Params
 
-__all__ = ["kinematics", "inertia_terms", "gravity", "resistance", "effect_forces", "accelerations", "energy",
+__all__ = ["arctan", "kinematics", "inertia_terms", "gravity", "resistance", "effect_forces", "accelerations", "energy",
            "matrices", "derivative"]
 
 
@@ -71,6 +71,34 @@ Returns (q1, q2, k1, k2): Q_theta = q1 + k1 theta_ddot + k2 phi_ddot and
 Q_phi = q2, in N m (k1, k2 in kg m^2). The arguments are the state and the
 paper's Eq. 3 factors (``model.effects.STATE_ARGS``) and the packed vector.
 """
+
+
+# arctan(x) after Cephes' atan.c (S. L. Moshier): the argument reduced to [0, 0.66] by tan(pi/4) and tan(3 pi/8),
+# then a 4/5 rational in x^2. Within 1 ulp of glibc's atan, and inlined where glibc's is a call: the simulator
+# takes 0.80 of its time with it (docs/speed.md).
+_AT_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+         -1.228866684490136173410e2, -6.485021904942025371773e1)
+_AT_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+         4.853903996359136964868e2, 1.945506571482613964425e2)
+_AT_MOREBITS = 6.123233995736765886130e-17
+_AT_T3P8 = 2.41421356237309504880
+
+
+@njit(cache=True, nogil=True, error_model='numpy', inline='always')
+def arctan(x):
+    """arctan(x) in rad, as ``math.atan`` to 1 ulp (NaN for NaN)."""
+    ax = abs(x)
+    if ax > _AT_T3P8:
+        y, t, extra = 0.5 * math.pi, -1.0 / ax, _AT_MOREBITS
+    elif ax <= 0.66:
+        y, t, extra = 0.0, ax, 0.0
+    else:
+        y, t, extra = 0.25 * math.pi, (ax - 1.0) / (ax + 1.0), 0.5 * _AT_MOREBITS
+    z = t * t
+    num = (((_AT_P[0] * z + _AT_P[1]) * z + _AT_P[2]) * z + _AT_P[3]) * z + _AT_P[4]
+    den = ((((z + _AT_Q[0]) * z + _AT_Q[1]) * z + _AT_Q[2]) * z + _AT_Q[3]) * z + _AT_Q[4]
+    r = y + (t * z * num / den + t + extra)
+    return r if x >= 0.0 else -r
 
 
 @njit(cache=True, nogil=True, error_model='numpy', inline='always')
@@ -123,9 +151,9 @@ def gravity(c, sph, p):
 def resistance(thd, phd, F, p):
     """r_e of Eq. 7 without the C_O theta_dot term (which the motor carries): N m each."""
     aF = p[A] * F
-    r1 = (aF * aF * p[C_S] * thd + p[D_MO] * math.atan(p[EPS_O] * thd)
-          + aF * p[D_TS] * math.atan(p[EPS_S] * aF * thd))
-    r2 = p[C_B] * phd + p[D_MB] * math.atan(p[EPS_B] * phd)
+    r1 = (aF * aF * p[C_S] * thd + p[D_MO] * arctan(p[EPS_O] * thd)
+          + aF * p[D_TS] * arctan(p[EPS_S] * aF * thd))
+    r2 = p[C_B] * phd + p[D_MB] * arctan(p[EPS_B] * phd)
     return r1, r2
 
 
