@@ -75,7 +75,7 @@ paper's Eq. 3 factors (``model.effects.STATE_ARGS``) and the packed vector.
 
 # arctan(x) after Cephes' atan.c (S. L. Moshier): the argument reduced to [0, 0.66] by tan(pi/4) and tan(3 pi/8),
 # then a 4/5 rational in x^2. Within 1 ulp of glibc's atan, and inlined where glibc's is a call: the simulator
-# takes 0.80 of its time with it (docs/speed.md).
+# takes 0.80-0.95 of its time with it (docs/speed.md).
 _AT_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
          -1.228866684490136173410e2, -6.485021904942025371773e1)
 _AT_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
