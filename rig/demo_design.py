@@ -175,7 +175,8 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         f"would tell the two apart on this run at z = {r.held_out_z:.3g} (the smaller of the two ways round), "
         f"against {r.reference_z:.3g} for {html.escape(design.reference_description)}.</p>",
         _table(sep_rows, ["pair", "held-out z (the criterion)", "separation z (likelihood ratio)"]),
-        _img("design.png", "the proposed profile, the models' predictions (the two candidates and the model without either), the separations"),
+        _img("design.png", "the proposed profile, the models' predictions (the two candidates and the model "
+             "without either), the separations"),
         "<h2>3. Recorded, and diagnosed again</h2>",
         f"<p>On four runs the diagnosis <span class='{ok}'><b>{html.escape(_verdict(r.cause_after, r.ambiguous_after))}"
         f"</b> ({'right' if r.right else 'wrong'})</span>.</p>",

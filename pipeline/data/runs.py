@@ -227,15 +227,12 @@ def _at_rest_where_the_encoders_held(rec: Recording, initial: tuple) -> tuple[tu
         return initial, []
     read = read_initial_state(rec.time_s, rec.theta_rad, rec.phi_rad,
                               counts_per_rev=(enc.theta_counts_per_rev, enc.phi_counts_per_rev))
-    th, ph, thd, phd = initial
-    mended = []
-    if read.theta_dot_rad_s == 0.0 and thd != 0.0:
-        th, thd = read.theta_rad, 0.0
-        mended.append("theta")
-    if read.phi_dot_rad_s == 0.0 and phd != 0.0:
-        ph, phd = read.phi_rad, 0.0
-        mended.append("phi")
-    return (th, ph, thd, phd), mended
+    state, mended = list(initial), []
+    for k, name in enumerate(("theta", "phi")):   # state: (theta, phi, theta_dot, phi_dot)
+        if getattr(read, f"{name}_dot_rad_s") == 0.0 and state[2 + k] != 0.0:
+            state[k], state[2 + k] = getattr(read, f"{name}_rad"), 0.0
+            mended.append(name)
+    return tuple(state), mended
 
 
 def prepare_run(rec: Recording, config, source: str = "") -> Run:
