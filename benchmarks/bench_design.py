@@ -19,6 +19,7 @@ writes every case to ``--out`` (JSON lines) as it goes, so a stopped run keeps
 what it did. Usage::
 
     python benchmarks/bench_design.py [--duration 20] [--fourth-duration 24|need] [--cases 11] [--out bench_design.jsonl]
+    python benchmarks/bench_design.py --u0=-8,-8,-8 ...   # three repeats in one regime
 """
 from __future__ import annotations
 
@@ -96,8 +97,12 @@ def main(argv=None) -> int:
                     help="length of the fourth run, designed and random alike, s (default: --duration); or "
                          "'need': designed at --duration, then again at the length rig design says the pooled "
                          "diagnosis needs (at most 60 s), the random step as long")
+    ap.add_argument("--u0", default=",".join(map(str, U0)),
+                    help="the three runs' step voltages, V, comma-separated (default the paper's); e.g. -8,-8,-8 "
+                         "for three repeats in one regime")
     ap.add_argument("--out", type=Path, default=Path("bench_design.jsonl"))
     args = ap.parse_args(argv)
+    u0 = tuple(float(u) for u in args.u0.split(","))
     by_need = args.fourth_duration == "need"
     fourth_s = args.duration if by_need or args.fourth_duration is None else float(args.fourth_duration)
     limits = Limits(-12.0, 12.0, 4.0, fourth_s, -1.0)
@@ -109,10 +114,11 @@ def main(argv=None) -> int:
             head = effect_by_name(effect).headline
             values = {**values, head: values[head] * args.scale}
             truth = P.with_effect(effect, **values)
-            runs = [record(truth, VoltageProfile.step(u), args.duration, rng, f"{u}V") for u in U0]
+            runs = [record(truth, VoltageProfile.step(u), args.duration, rng, f"run {i + 1}, {u} V")
+                    for i, u in enumerate(u0)]
             settings = DiagnoseSettings(candidates=(effect, rival), refit=2, max_causes=1)
             first = diagnose(runs, P, CFG, settings)
-            row = dict(hidden=effect, values=values, rival=rival, first_cause=first.cause,
+            row = dict(hidden=effect, values=values, rival=rival, u0_V=u0, first_cause=first.cause,
                        first_ambiguous=list(first.ambiguous))
             if first.cause is not None:
                 row["note"] = "named on three runs: left out"
