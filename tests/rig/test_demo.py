@@ -108,9 +108,11 @@ def test_rig_demo_design_closes_the_loop(design_demo):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
-    "known (issue 12, 2026-12-22): in four runs of the demo at 2 x real time the refit over four runs gave 0.87, "
-    "1.34, 13 and 240 times the predicted standard error of I_b; in three the three-run fit had left I_b at its "
-    "lower bound (1e-9 kg m^2, true 2.37e-6), where a linearised prediction says little"))
+    "known (issue 12): the refit over four runs gave 0.87, 1.34, 13, 240 (2026-12-22), 0.59 and 6.4 (2026-12-24) "
+    "times the predicted standard error of I_b. Not the bound (the SE is the same at 1e-9 and 2.37e-6 kg m^2): the "
+    "true model fits the high-voltage runs 30-50 x worse than the others (the host's 1.4 ms command lead, "
+    "amplified at -10.8 and -12 V), the refit takes it into I_b and the new run's misfit into its SE "
+    "(docs/design.md)"))
 def test_rig_demo_design_predicts_the_standard_error_of_I_b(design_demo):
     out, output = design_demo
     # the I_b run: the standard error a refit over the four runs gives is the one predicted, within 2x
