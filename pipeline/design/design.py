@@ -196,9 +196,11 @@ def at_bound(model: Model, names: Sequence[str], step: float = 0.1) -> list[str]
     """A note for each of ``names`` that a change of ``step`` in its fit's scaled coordinate (0.1: 10 %)
     takes past a bound.
 
-    There the objective is not a quadratic bowl around the value, so a standard
-    error from its curvature, and a prediction of it after a run, can be far off
-    (in ``rig demo --design`` 13 and 240 times, with I_b at 1e-9 kg m^2).
+    There the estimate is held by the bound, not by the data, so a standard
+    error from the curvature is not the half-width of an interval around it
+    (which is one-sided), even where the curvature itself is right (I_b's, in
+    SI units, is the same at its 1e-9 kg m^2 bound as at the paper's value:
+    docs/design.md).
     """
     from pipeline.fit.space import scaled_bounds
 
