@@ -15,9 +15,9 @@ rate of the whole procedure"); the output gives the observed count, the exact
 true, and the time per data set.
 
 Twenty sets cannot show a rate of 1e-3, so it also checks what the promise
-rests on: the held-out z of every candidate refitted on null data is, by its
-construction, at most a standard normal variable's tail (a candidate that only
-fits noise predicts left-out runs no better). Pooled over all sets and
+rests on: if the held-out test is right, the held-out z of a candidate refitted
+on null data has at most a standard normal variable's tail (a candidate that
+only fits noise predicts left-out runs no better). Pooled over all sets and
 candidates, the share above the one-sided 5 % and 1 % points is compared with
 the binomial it would follow if it were exactly normal (the p-value of seeing
 that many or more); a tail heavier than normal would mean the Bonferroni bound
@@ -73,7 +73,7 @@ def main() -> None:
     ap.add_argument("--all", action="store_true", help="the whole catalogue as candidates (default: four)")
     args = ap.parse_args()
     settings = DiagnoseSettings(candidates=None if args.all else SUBSET, refit=2)
-    alarms, unexplained, seconds, zs, fit_zs = [], 0, [], [], []
+    alarms, unexplained, seconds, zs, fit_zs, z_crits = [], 0, [], [], [], []
     for seed in range(args.sets):
         runs = [prepare_run(r, CFG, source=f"{u}V") for r, u in zip(null_runs(args.duration, 100 + seed), U0)]
         t = time.perf_counter()
@@ -85,6 +85,7 @@ def main() -> None:
         unexplained += d.unexplained
         zs += [c.z for c in d.candidates if math.isfinite(c.z)]
         fit_zs += [c.fit_z for c in d.candidates if math.isfinite(c.z)]
+        z_crits.append(d.z_critical)
         best = max(d.candidates, key=lambda c: c.z)
         print(f"seed {100 + seed}: named {named or 'nothing'}; ambiguous {list(d.ambiguous)}; largest z "
               f"{best.z:.2f} ({best.effect}, z_crit {d.z_critical:.2f}); unexplained {d.unexplained}; "
@@ -105,9 +106,9 @@ def main() -> None:
             p = stats.binom.sf(above - 1, m, q)
             print(f"  above {zq:.3f} (one-sided {q:.0%} of a standard normal): {above} of {m} "
                   f"(expected {q * m:.1f} if exactly normal; P(as many or more) = {p:.3g})")
-        zc = stats.norm.isf(settings.family_alpha / 4)
+        zc = min(z_crits)
         print(f"  their fit z (gain in F_O on all runs over the noise's F_O sd): median {np.median(fit_zs):.2f}, "
-              f"largest {max(fit_zs):.2f}; above {zc:.2f} (z_crit of four candidates): "
+              f"largest {max(fit_zs):.2f}; above {zc:.2f} (the smallest z_crit of the sets): "
               f"{sum(f > zc for f in fit_zs)} of {m}; both z and fit z above 1.645: "
               f"{sum(a > 1.645 and b > 1.645 for a, b in zip(zs, fit_zs))} of {m}")
 
