@@ -25,6 +25,7 @@ of z_crit does not hold by the z alone.
 
     python benchmarks/bench_false_alarms.py                 # 20 sets, 5 s runs, 4 candidates
     python benchmarks/bench_false_alarms.py --sets 40 --duration 8 --all
+    python benchmarks/bench_false_alarms.py --white           # no counter: white noise of the same RMS
 """
 from __future__ import annotations
 
@@ -51,12 +52,21 @@ from tests.diagnosis.test_diagnose import CFG, P, U0  # noqa: E402
 Q = 2 * math.pi / 4096
 
 
-def null_runs(duration_s: float, seed: int):
-    """The paper's three runs of the paper's model: white noise of 1e-4 rad, counts at a random zero."""
+def null_runs(duration_s: float, seed: int, white: bool = False):
+    """The paper's three runs of the paper's model: white noise of 1e-4 rad, counts at a random zero.
+
+    ``white``: no counter, white noise of the same RMS instead (sqrt(Q^2 / 12 + 1e-8) rad): a reading whose
+    error does not repeat from one revolution to the next."""
     rng = np.random.default_rng(seed)
     out = []
     for u in U0:
         rec = simulate_recording(P, u, duration_s, hide_model=True)
+        if white:
+            sd = math.sqrt(Q * Q / 12 + 1e-8)
+            out.append(replace(rec, theta_rad=rec.theta_rad + sd * rng.standard_normal(len(rec)),
+                               phi_rad=rec.phi_rad + sd * rng.standard_normal(len(rec)),
+                               theta_counts=None, phi_counts=None))
+            continue
         zero_th, zero_ph = rng.uniform(0.0, Q, 2)
         th = (np.floor((rec.theta_rad + zero_th + 1e-4 * rng.standard_normal(len(rec))) / Q) + 0.5) * Q - zero_th
         ph = (np.floor((rec.phi_rad + zero_ph + 1e-4 * rng.standard_normal(len(rec))) / Q) + 0.5) * Q - zero_ph
@@ -71,11 +81,13 @@ def main() -> None:
     ap.add_argument("--sets", type=int, default=20, help="null data sets (noise seeds)")
     ap.add_argument("--duration", type=float, default=5.0, help="length of each run, s")
     ap.add_argument("--all", action="store_true", help="the whole catalogue as candidates (default: four)")
+    ap.add_argument("--white", action="store_true",
+                    help="white noise of the same RMS instead of the counter (an error that does not repeat)")
     args = ap.parse_args()
     settings = DiagnoseSettings(candidates=None if args.all else SUBSET, refit=2)
     alarms, unexplained, seconds, zs, fit_zs, z_crits = [], 0, [], [], [], []
     for seed in range(args.sets):
-        runs = [prepare_run(r, CFG, source=f"{u}V") for r, u in zip(null_runs(args.duration, 100 + seed), U0)]
+        runs = [prepare_run(r, CFG, source=f"{u}V") for r, u in zip(null_runs(args.duration, 100 + seed, args.white), U0)]
         t = time.perf_counter()
         d = diagnose(runs, P, CFG, settings)
         seconds.append(time.perf_counter() - t)
