@@ -46,6 +46,7 @@ class DesignDemoResult:
     held_out_z: float     # the design's criterion on the proposed run (smallest over the pair)
     reference_z: float
     se_I_b: dict           # "before", "predicted", "recorded" (kg m^2)
+    I_b: dict              # "before", "after" (the refit's values) and "true" (the simulated rig's), kg m^2
     page: Path
     seconds: dict
 
@@ -135,13 +136,16 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     refit = fit_model(load_runs(paths + [pinned], config), config, model.params, iterations=15)
     se = dict(before=pin.precision.se_before[0], predicted=pin.precision.se_after[0],
               recorded=float(refit.se[list(refit.names).index("I_b")]))
+    i_b = dict(before=pin.precision.values[0], after=float(refit.values[list(refit.names).index("I_b")]),
+               true=truth.I_b)
     say(f"    I_b standard error: {se['before']:.3g} now, {se['predicted']:.3g} predicted, {se['recorded']:.3g} "
-        f"with the run recorded and the model refitted (kg m^2; I_b = {pin.precision.values[0]:.4g} before, "
-        f"{refit.values[list(refit.names).index('I_b')]:.4g} after)")
+        f"with the run recorded and the model refitted (kg m^2; I_b = {i_b['before']:.4g} before, "
+        f"{i_b['after']:.4g} after, the simulated rig's {i_b['true']:.4g}: "
+        f"{abs(i_b['after'] - i_b['true']) / se['recorded']:.1f} standard errors off)")
     clock["run for I_b"] = time.perf_counter() - t
 
     result = DesignDemoResult(effect, rival, first.cause, list(first.ambiguous), second.cause,
-                              list(second.ambiguous), design.score, design.reference_score, se, page, clock)
+                              list(second.ambiguous), design.score, design.reference_score, se, i_b, page, clock)
     write_text(page, _page(result, values, design, pin, duration_s, speed), force)
     say(f"    {page}")
     return result
@@ -188,6 +192,10 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         _table([("the three runs", f"{r.se_I_b['before']:.3g}"), ("predicted with the proposed run", f"{r.se_I_b['predicted']:.3g}"),
                 ("with the run recorded, the model refitted to the four runs", f"{r.se_I_b['recorded']:.3g}")],
                ["I_b standard error", "kg m^2"]),
+        f"<p>The refit's value: I_b = {r.I_b['after']:.4g} kg m^2; the simulated rig's is {r.I_b['true']:.4g}, "
+        f"{abs(r.I_b['after'] - r.I_b['true']) / r.se_I_b['recorded']:.1f} standard errors away. A small standard "
+        "error says the value is precise, not that it is right: what the model still lacks, or the timing of "
+        "the rig's commands, can hold it elsewhere (docs/design.md).</p>",
         _img("design-I_b.png", "the proposed profile and the standard errors before and after"),
         _table([(k, f"{v:.0f} s") for k, v in r.seconds.items()], ["step", "time"]),
         "</body></html>",

@@ -85,6 +85,8 @@ def test_rig_demo_design_closes_the_loop(design_demo):
     page = (out / "index.html").read_text()
     for src in ("design.png", "design-I_b.png", "diagnosis-3/candidates.png", "diagnosis-4/candidates.png"):
         assert f'src="{src}"' in page and (out / src).stat().st_size > 10_000
+    # precision is not accuracy: the page sets the refitted I_b beside the simulated rig's
+    assert "the simulated rig's is 2.373e-06" in page and "standard errors away" in page
     from model.voltage import load_profile
     from pipeline.data.recording import read_recording
 
