@@ -51,6 +51,11 @@ class DesignDemoResult:
     seconds: dict
 
     @property
+    def I_b_off_se(self) -> float:
+        """How far the refitted I_b lies from the simulated rig's, in the refit's standard errors."""
+        return abs(self.I_b["after"] - self.I_b["true"]) / self.se_I_b["recorded"]
+
+    @property
     def right(self) -> bool:
         return self.cause_after == self.hidden
 
@@ -134,18 +139,17 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     pinned = record(pin.profile, out / "run-I_b.h5")
     # as a user would: the model refitted to the four runs, and the standard error of that fit
     refit = fit_model(load_runs(paths + [pinned], config), config, model.params, iterations=15)
-    se = dict(before=pin.precision.se_before[0], predicted=pin.precision.se_after[0],
-              recorded=float(refit.se[list(refit.names).index("I_b")]))
-    i_b = dict(before=pin.precision.values[0], after=float(refit.values[list(refit.names).index("I_b")]),
-               true=truth.I_b)
-    say(f"    I_b standard error: {se['before']:.3g} now, {se['predicted']:.3g} predicted, {se['recorded']:.3g} "
-        f"with the run recorded and the model refitted (kg m^2; I_b = {i_b['before']:.4g} before, "
-        f"{i_b['after']:.4g} after, the simulated rig's {i_b['true']:.4g}: "
-        f"{abs(i_b['after'] - i_b['true']) / se['recorded']:.1f} standard errors off)")
+    k = list(refit.names).index("I_b")
+    se = dict(before=pin.precision.se_before[0], predicted=pin.precision.se_after[0], recorded=float(refit.se[k]))
+    i_b = dict(before=pin.precision.values[0], after=float(refit.values[k]), true=truth.I_b)
     clock["run for I_b"] = time.perf_counter() - t
 
     result = DesignDemoResult(effect, rival, first.cause, list(first.ambiguous), second.cause,
                               list(second.ambiguous), design.score, design.reference_score, se, i_b, page, clock)
+    say(f"    I_b standard error: {se['before']:.3g} now, {se['predicted']:.3g} predicted, {se['recorded']:.3g} "
+        f"with the run recorded and the model refitted (kg m^2; I_b = {i_b['before']:.4g} before, "
+        f"{i_b['after']:.4g} after, the simulated rig's {i_b['true']:.4g}: "
+        f"{result.I_b_off_se:.1f} standard errors off)")
     write_text(page, _page(result, values, design, pin, duration_s, speed), force)
     say(f"    {page}")
     return result
@@ -193,7 +197,7 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
                 ("with the run recorded, the model refitted to the four runs", f"{r.se_I_b['recorded']:.3g}")],
                ["I_b standard error", "kg m^2"]),
         f"<p>The refit's value: I_b = {r.I_b['after']:.4g} kg m^2; the simulated rig's is {r.I_b['true']:.4g}, "
-        f"{abs(r.I_b['after'] - r.I_b['true']) / r.se_I_b['recorded']:.1f} standard errors away. A small standard "
+        f"{r.I_b_off_se:.1f} standard errors away. A small standard "
         "error says the value is precise, not that it is right: what the model still lacks, or the timing of "
         "the rig's commands, can hold it elsewhere (docs/design.md).</p>",
         _img("design-I_b.png", "the proposed profile and the standard errors before and after"),

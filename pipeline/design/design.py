@@ -127,12 +127,12 @@ def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: 
 
     ref_profile, ref_words = reference_profile(runs, limits)
     ref_seps, _ = _separations(ref_profile, infos, limits, config, noise)
-    say(f"reference ({ref_words}): smallest held-out z = {decisive_z(ref_seps) if ref_seps else math.nan:.3g}")
+    ref_score = decisive_z(ref_seps) if ref_seps else math.nan
+    say(f"reference ({ref_words}): smallest held-out z = {ref_score:.3g}")
     found = search(score, _families(families), limits, budget, say)
     seps, preds = _separations(found.profile, infos, limits, config, noise)
     return Design("discriminate", found.family.name, found.family.describe(np.array(found.z), limits),
-                  found.profile, limits.duration_s, found.score, ref_words,
-                  decisive_z(ref_seps) if ref_seps else math.nan, separations=seps or (),
+                  found.profile, limits.duration_s, found.score, ref_words, ref_score, separations=seps or (),
                   reference_separations=ref_seps or (), search=found, predictions=preds, noise=noise,
                   seconds=time.perf_counter() - t0)
 
