@@ -15,10 +15,12 @@ See docs/chaos.md.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy import signal, stats
 from scipy.spatial import cKDTree
 
@@ -262,35 +264,87 @@ class _Candidate:
     off_max: float            # the largest residual, rad
 
 
+@functools.lru_cache(maxsize=4096)
+def _f_isf(alpha: float, d1: int, d2: int) -> float:
+    """The F distribution's upper alpha point: the same few hundred (d1, d2) at every voltage of a sweep."""
+    return float(stats.f.isf(alpha, d1, d2))
+
+
 def _cluster_stats(phi, v, n, floor):
     """Cluster points by index mod n; centre, per-coordinate scatter, separation."""
+    (s0, s1, sep, drift, shrink, r0, r1, off, off_max) = _cluster_kernel(phi, v, n, float(floor[0]), float(floor[1]))
+    return _Candidate(n, np.array([s0, s1]), sep, drift, shrink, np.array([r0, r1]), int(off), off_max)
+
+
+@njit(cache=True, nogil=True)
+def _wrap(a):
+    """wrap_angle(a) for one angle: (-pi, pi] rad."""
+    if -math.pi < a <= math.pi:
+        return a   # nearly always (differences of angles on the circle): no modulo
+    return math.pi - (math.pi - a) % (2 * math.pi)
+
+
+@njit(cache=True, nogil=True)
+def _cluster_kernel(phi, v, n, floor0, floor1):
+    # compiled: a sweep classifies every voltage against 16 to 40 periods, and as numpy calls this was
+    # 80 % of the classifier's time (benchmarks/bench_sweep.py)
     N = phi.size
-    cls = np.arange(N) % n
-    z = np.exp(1j * phi)
-    mu_phi = np.angle(np.bincount(cls, z.real, n) + 1j * np.bincount(cls, z.imag, n))
-    mu_v = np.bincount(cls, v, n) / np.bincount(cls, minlength=n)
-    res = np.column_stack((wrap_angle(phi - mu_phi[cls]), v - mu_v[cls]))
-    sigma = np.sqrt((res ** 2).sum(axis=0) / (N - n))
-    scale = np.maximum(sigma, floor)
-    sep = np.inf
+    cre, cim, cv, cnt = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    for i in range(N):
+        k = i % n
+        cre[k] += math.cos(phi[i])
+        cim[k] += math.sin(phi[i])
+        cv[k] += v[i]
+        cnt[k] += 1.0
+    mu_phi, mu_v = np.empty(n), np.empty(n)
+    for k in range(n):
+        mu_phi[k] = math.atan2(cim[k], cre[k])
+        mu_v[k] = cv[k] / cnt[k]
+    r0, r1 = np.empty(N), np.empty(N)
+    ss0 = ss1 = 0.0
+    for i in range(N):
+        r0[i] = _wrap(phi[i] - mu_phi[i % n])
+        r1[i] = v[i] - mu_v[i % n]
+        ss0 += r0[i] * r0[i]
+        ss1 += r1[i] * r1[i]
+    sigma0, sigma1 = math.sqrt(ss0 / (N - n)), math.sqrt(ss1 / (N - n))
+    scale0, scale1 = max(sigma0, floor0), max(sigma1, floor1)
+    sep = math.inf
     if n > 1:
-        dphi = wrap_angle(mu_phi[:, None] - mu_phi[None, :]) / scale[0]
-        dv = (mu_v[:, None] - mu_v[None, :]) / scale[1]
-        d = np.hypot(dphi, dv)
-        sep = float(d[~np.eye(n, dtype=bool)].min())
-    rn = res / scale
-    num = (rn[:-n] * rn[n:]).sum()
-    den = (rn ** 2).sum()
-    drift = float(num / den) if den > 0 else 0.0
+        for a in range(n):
+            for b in range(n):
+                if a != b:
+                    sep = min(sep, math.hypot(_wrap(mu_phi[a] - mu_phi[b]) / scale0, (mu_v[a] - mu_v[b]) / scale1))
+    num = den = 0.0
+    for i in range(N):
+        x0, x1 = r0[i] / scale0, r1[i] / scale1
+        den += x0 * x0 + x1 * x1
+        if i + n < N:
+            num += x0 * r0[i + n] / scale0 + x1 * r1[i + n] / scale1
+    drift = num / den if den > 0 else 0.0
     # A transient still dying out moves each point less and less from one
     # return to the next; a torus near resonance moves it steadily along an arc.
-    steps = np.array_split(np.hypot(*(rn[n:] - rn[:-n]).T), 3)
+    m = N - n
+    steps = np.empty(m)
+    for i in range(m):
+        steps[i] = math.hypot((r0[i + n] - r0[i]) / scale0, (r1[i + n] - r1[i]) / scale1)
+    # the thirds of np.array_split: the first m % 3 one longer
+    base, extra = m // 3, m % 3
+    len0 = base + (1 if extra > 0 else 0)
+    len2 = base
+    start2 = m - len2
     # too few returns to see a trend: no shrinking
-    shrink = float(np.median(steps[2]) / max(np.median(steps[0]), 1e-300)) if steps[0].size and steps[2].size \
-        else 1.0
-    robust = 1.4826 * np.median(np.abs(res), axis=0)
-    off = int(np.any(np.abs(res) > floor, axis=1).sum())
-    return _Candidate(n, sigma, sep, drift, shrink, robust, off, float(np.abs(res).max()))
+    shrink = 1.0
+    if len0 > 0 and len2 > 0:
+        shrink = np.median(steps[start2:]) / max(np.median(steps[:len0]), 1e-300)
+    off, off_max = 0, 0.0
+    a0, a1 = np.empty(N), np.empty(N)
+    for i in range(N):
+        a0[i], a1[i] = abs(r0[i]), abs(r1[i])
+        if a0[i] > floor0 or a1[i] > floor1:
+            off += 1
+        off_max = max(off_max, a0[i], a1[i])
+    return (sigma0, sigma1, sep, drift, shrink, 1.4826 * np.median(a0), 1.4826 * np.median(a1), off, off_max)
 
 
 def _unpredictability(phi, v, scale):
@@ -338,7 +392,7 @@ def _find_period(cands, phi, v, floor, sig_min, z_N, alpha, notes):
             resolved = True
         if not resolved:
             # the scatter for this n must be the noise floor seen at the best n
-            F = stats.f.isf(alpha, N - c.n, N - 1)
+            F = _f_isf(alpha, N - c.n, N - 1)
             at_floor = (c.sigma <= floor) | (c.sigma ** 2 <= F * np.maximum(sig_min, floor) ** 2)
             if not np.all(at_floor):
                 continue
@@ -551,7 +605,7 @@ def _longer_period(phi, v, floor, n_lo, n_hi, z_N, alpha):
         return None
     sig_min = np.min([c.sigma for c in cands], axis=0)
     for c in cands:
-        F = stats.f.isf(alpha, N - c.n, N - 1)
+        F = _f_isf(alpha, N - c.n, N - 1)
         tight = (c.sigma <= floor) | (c.sigma ** 2 <= F * np.maximum(sig_min, floor) ** 2)
         if np.all(tight) and c.separation / 2 > z_N:
             return c.n
