@@ -105,7 +105,8 @@ def main(argv=None) -> int:
     u0 = tuple(float(u) for u in args.u0.split(","))
     by_need = args.fourth_duration == "need"
     fourth_s = args.duration if by_need or args.fourth_duration is None else float(args.fourth_duration)
-    limits = Limits(-12.0, 12.0, 4.0, fourth_s, -1.0)
+    # its "recorded" runs are simulated under the exact profile: no command comes late
+    limits = Limits(-12.0, 12.0, 4.0, fourth_s, -1.0, command_jitter_s=0.0)
     tally = dict(cases=0, designed=0, random=0, designed_wrong=0, random_wrong=0)
     with args.out.open("a", encoding="utf-8") as log:
         for k, (effect, values, rival) in list(enumerate(CASES))[args.start: args.cases]:

@@ -534,6 +534,9 @@ def design_cmd(
     families: str = typer.Option(None, "--families", help="Profile families to search, comma-separated (step, "
                                  "two-levels, ramp, levels, sine); default: all."),
     budget: int = typer.Option(16, "--budget", min=3, help="Profiles evaluated per family at most."),
+    late_ms: float = typer.Option(5.0, "--late-ms", min=0.0, help="How much later than recorded a command may "
+                                  "reach the motor, in ms: a predicted run is judged only as far as commands that "
+                                  "late would leave it unchanged (0: exact commands)."),
     out: Path = typer.Option(..., "--out", help="Profile TOML to write (rig acquire --profile takes it)."),
     json_path: Path = typer.Option(None, "--json", help="The numbers; default: OUT with .json" + JSON_HELP),
     plot: Path = typer.Option(None, "--plot", help="The figure; default: OUT with .png."),
@@ -563,9 +566,10 @@ def design_cmd(
     recordings = load_runs(runs, cfg)
     finals = [r.profile.u_V[-1] for r in recordings if r.profile.u_V[-1] != 0]
     sign = -1.0 if not finals or sum(finals) < 0 else 1.0
-    limits = Limits(rig_cfg.supply.u_min_V, rig_cfg.supply.u_max_V, rig_cfg.supply.slew_V_per_s, duration, sign)
+    limits = Limits(rig_cfg.supply.u_min_V, rig_cfg.supply.u_max_V, rig_cfg.supply.slew_V_per_s, duration, sign,
+                    command_jitter_s=late_ms / 1e3)
     say(f"limits from {choice.describe()}: {limits.u_min_V:g} .. {limits.u_max_V:g} V, "
-        f"{limits.slew_V_per_s:g} V/s; {duration:g} s")
+        f"{limits.slew_V_per_s:g} V/s; {duration:g} s; commands up to {late_ms:g} ms late")
     start = load_params_option(params)
     names = [f.strip() for f in families.split(",")] if families else None
     t0 = time.perf_counter()
@@ -585,7 +589,7 @@ def design_cmd(
                 f"(F_O integral {s.leftover:.3g} rad left of {s.raw:.3g} before its refit; the noise's "
                 f"{s.noise:.3g} rad; separation z {s.z:.3g})")
         z_crit = float((data.get("rounds") or [{}])[-1].get("z_critical", data.get("z_critical", 3.09)))
-        need, enough_s = pooled_need(result.score, len(recordings), z_crit, duration)
+        need, enough_s = pooled_need(result.score, len(recordings), z_crit, result.duration_s)
         extra = {"pooled_need_z": need, "pooled_need_duration_s": enough_s}
         if result.score < need:
             say(f"  expect it not to settle the question alone: pooled with the {len(recordings)} runs the "
@@ -611,7 +615,7 @@ def design_cmd(
                 f"({abs(b / v):.1%} -> {abs(a / v):.1%} of its value)")
     header = (f"Designed by pendulum-rig from {', '.join(p.name for p in runs)}; limits of {choice.path}")
     write_text(out, profile_toml(result, header), force)
-    say(f"wrote {out} (rig acquire --profile {out} --duration {duration:g})")
+    say(f"wrote {out} (rig acquire --profile {out} --duration {result.duration_s:g})")
     save_figure(plot_design(result), plot, force)
     say(f"wrote {plot}")
     write_json(json_path, {**design_json(result), **extra, "runs": [str(p) for p in runs],
@@ -636,8 +640,9 @@ def demo_cmd(
                                    "diagnose goes on until a round names none)."),
     candidates: str = typer.Option(None, "--candidates", help="Comma-separated effects the diagnosis tries "
                                    "(default: the whole catalogue; fewer is quicker)."),
-    design: bool = flag("--design", help="The loop of experiment design instead: a tie on three runs, the run "
-                        "rig design proposes, recorded, the diagnosis on four; then a run to pin I_b."),
+    design: bool = flag("--design", help="The loop of experiment design instead: three runs at one voltage that "
+                        "leave a hidden effect open, the run rig design proposes, recorded, the diagnosis on four; "
+                        "then a run to pin I_b."),
     force: bool = flag("--force", help="Run again over an existing demo directory."),
 ):
     """The whole story on the simulated rig: hidden effect, three runs, identification, diagnosis, report."""
@@ -652,7 +657,8 @@ def demo_cmd(
                            "--candidates", field="--design")
         r = run_design_demo(out, duration_s=duration, speed=speed, force=force,
                             say=lambda text: typer.echo(f"[{_duration(time.perf_counter() - t0)}] {text}"))
-        typer.echo(f"hidden: {r.hidden}; three runs: {r.cause_before or 'tie ' + ' / '.join(r.ambiguous_before)}; "
+        before = r.cause_before or ("tie " + " / ".join(r.ambiguous_before) if r.ambiguous_before else "none named")
+        typer.echo(f"hidden: {r.hidden}; three runs: {before}; "
                    f"with the designed run: {r.cause_after or 'none'} ({'right' if r.right else 'wrong'}); "
                    f"open {r.page} ({_duration(time.perf_counter() - t0)})")
         return

@@ -33,8 +33,9 @@ from pipeline.design.prediction import NoiseModel, noise_model, predict
 from pipeline.design.profile_search import FAILED, SearchResult, search
 from pipeline.fit.config import FitConfig
 
-__all__ = ["Design", "design_discrimination", "design_long_enough", "design_precision", "reference_profile", "design_json", "pooled_need",
-           "decisive_z", "profile_toml", "competitors_from_report", "undetermined"]
+__all__ = ["Design", "design_discrimination", "design_long_enough", "design_precision", "reference_profile",
+           "design_json", "pooled_need", "decisive_z", "profile_toml", "competitors_from_report", "undetermined",
+           "predictable_duration"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,7 +93,8 @@ def _separations(profile: VoltageProfile, infos: Sequence[OldInformation], limit
                  noise: NoiseModel) -> tuple[tuple[Separation, ...] | None, dict]:
     preds = {}
     for info in infos:
-        p = predict(info.model.params, profile, limits.duration_s, config, noise)
+        p = predict(info.model.params, profile, limits.duration_s, config, noise,
+                    command_jitter_s=limits.command_jitter_s)
         if p is None:
             return None, {}
         preds[info.model.name] = p
@@ -131,10 +133,26 @@ def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: 
     say(f"reference ({ref_words}): smallest held-out z = {ref_score:.3g}")
     found = search(score, _families(families), limits, budget, say)
     seps, preds = _separations(found.profile, infos, limits, config, noise)
+    duration, notes = predictable_duration(preds, limits.duration_s)
+    for note in notes:
+        say(f"note: {note}")
     return Design("discriminate", found.family.name, found.family.describe(np.array(found.z), limits),
-                  found.profile, limits.duration_s, found.score, ref_words, ref_score, separations=seps or (),
+                  found.profile, duration, found.score, ref_words, ref_score, separations=seps or (),
                   reference_separations=ref_seps or (), search=found, predictions=preds, noise=noise,
-                  seconds=time.perf_counter() - t0)
+                  seconds=time.perf_counter() - t0, notes=notes)
+
+
+def predictable_duration(predictions: dict, duration_s: float) -> tuple[float, tuple[str, ...]]:
+    """How long to record the proposed run (s), and a note if that is shorter than ``duration_s``: as long as
+    every model's prediction holds (its horizon, to 0.1 s below), since what follows is motion no model can follow
+    point by point, which a fit over the recorded run would take in all the same (seen: a designed ramp that
+    the true model, driven by the recorded commands, fitted over 100 times worse than the noise past its horizon)."""
+    horizon = min((p.horizon_s for p in predictions.values()), default=math.inf)
+    if not horizon < duration_s:
+        return duration_s, ()
+    cut = max(math.floor(10.0 * horizon) / 10.0, 0.1)
+    return cut, (f"record {cut:g} s, not {duration_s:g} s: past that a start one encoder count away, or commands "
+                 "a few ms late, would move the motion by more than two counts, and no model could follow it",)
 
 
 def _precision_score(p: Precision | None) -> float:
@@ -152,10 +170,10 @@ def design_long_enough(runs: Sequence[Run], models: Sequence[Model], config: Fit
     does. Returns the design (its ``duration_s`` the length to record) and the first design's (need z, need s)."""
     say = progress or (lambda text: None)
     design = design_discrimination(runs, models, config, limits, families=families, budget=budget, progress=say)
-    need, need_s = pooled_need(design.score, len(runs), z_crit, limits.duration_s)
+    need, need_s = pooled_need(design.score, len(runs), z_crit, design.duration_s)
     if design.score < need and need_s <= max_s:
         longer = float(math.ceil(need_s))
-        say(f"at {limits.duration_s:g} s it reaches z = {design.score:.3g}; pooled with {len(runs)} runs the "
+        say(f"at {design.duration_s:g} s it reaches z = {design.score:.3g}; pooled with {len(runs)} runs the "
             f"diagnosis needs about {need:.3g}: designed again for {longer:g} s")
         design = design_discrimination(runs, models, config, replace(limits, duration_s=longer), families=families,
                                        budget=budget, progress=say)
@@ -175,7 +193,8 @@ def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], 
     noise = noise_model(runs[0], config, model.params)
 
     def evaluate(profile):
-        pred = predict(model.params, profile, limits.duration_s, config, noise)
+        pred = predict(model.params, profile, limits.duration_s, config, noise,
+                       command_jitter_s=limits.command_jitter_s)
         return (None, None) if pred is None else (precision(pred, info, targets), pred)
 
     ref_profile, ref_words = reference_profile(runs, limits)
@@ -183,11 +202,12 @@ def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], 
     say(f"reference ({ref_words}): " + _se_words(ref))
     found = search(lambda prof: _precision_score(evaluate(prof)[0]), _families(families), limits, budget, say)
     best, pred = evaluate(found.profile)
-    notes = tuple(at_bound(model, targets))
+    duration, short = predictable_duration({model.name: pred} if pred else {}, limits.duration_s)
+    notes = tuple(at_bound(model, targets)) + short
     for note in notes:
         say(f"note: {note}")
     return Design("determine", found.family.name, found.family.describe(np.array(found.z), limits), found.profile,
-                  limits.duration_s, found.score, ref_words, _precision_score(ref), precision=best,
+                  duration, found.score, ref_words, _precision_score(ref), precision=best,
                   reference_precision=ref, search=found, predictions={model.name: pred} if pred else {},
                   noise=noise, seconds=time.perf_counter() - t0, notes=notes)
 
@@ -288,6 +308,10 @@ def design_json(design: Design) -> dict:
         out["score_means"] = "-log10 of the sum of the targets' squared relative standard errors after the run"
         out["targets"] = _prec_json(design.precision)
         out["reference_targets"] = _prec_json(design.reference_precision)
+    # how much of the proposed run each model's prediction judges (null: all of it): past that, a start one count
+    # away or commands a few ms late would move it (prediction.predict)
+    out["predictable_s"] = {name: (p.horizon_s if math.isfinite(p.horizon_s) else None)
+                            for name, p in design.predictions.items()}
     out["notes"] = list(design.notes)
     if design.search is not None:
         out["evaluations"] = len(design.search.tried)

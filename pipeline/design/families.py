@@ -19,12 +19,19 @@ import numpy as np
 from model.errors import RigError
 from model.voltage import VoltageProfile
 
-__all__ = ["Limits", "Family", "FAMILIES", "family_by_name", "slew_limited"]
+__all__ = ["Limits", "Family", "FAMILIES", "family_by_name", "slew_limited", "COMMAND_JITTER_S"]
+
+
+COMMAND_JITTER_S = 0.005
+"""How much later than recorded a voltage command may reach the motor, s (each command's lateness between 0 and
+this): the simulated rig's commands reached it 1-3 ms after their recorded times at real time and 2-8 ms at 2 x on a
+busy machine (docs/acquisition.md); a rig on hardware adds its link and its supply."""
 
 
 @dataclass(frozen=True)
 class Limits:
-    """What the rig allows a run: voltage range (V), slew rate (V/s), the duration budget (s)."""
+    """What the rig allows a run: voltage range (V), slew rate (V/s), the duration budget (s); and how late its
+    commands may reach the motor (s): a prediction ends where that would move it (``prediction.predict``)."""
 
     u_min_V: float = -12.0
     u_max_V: float = 12.0
@@ -32,6 +39,7 @@ class Limits:
     duration_s: float = 60.0
     sign: float = -1.0          # the sign of the voltages (the runs' so far)
     u_floor_V: float = 3.0      # the smallest magnitude tried, V
+    command_jitter_s: float = COMMAND_JITTER_S
 
     def __post_init__(self):
         if not self.u_min_V < self.u_max_V:
@@ -39,6 +47,8 @@ class Limits:
                            field="supply.u_min_V")
         if not (self.slew_V_per_s > 0 and self.duration_s > 0):
             raise RigError("the slew rate and the duration must be > 0", field="--duration")
+        if not self.command_jitter_s >= 0:
+            raise RigError(f"must be >= 0 s, got {self.command_jitter_s!r}", field="--late-ms")
         if self.sign not in (-1.0, 1.0):
             raise RigError(f"must be -1 or +1, got {self.sign!r}", field="sign")
         if not self.u_floor_V < self.u_top_V:

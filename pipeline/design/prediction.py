@@ -20,14 +20,17 @@ from pipeline.data.noise import measure, recording_steps
 from pipeline.data.runs import Run, on_grid, prepare_run
 from pipeline.data.signals import AngleSeries
 from pipeline.data.simulation import simulate_recording
+from pipeline.design.families import COMMAND_JITTER_S
 from pipeline.diagnosis.noise import remeasure
 from pipeline.diagnosis.validation import GROWTH, predictable_seconds
 from pipeline.fit.config import FitConfig
 
-__all__ = ["NoiseModel", "noise_model", "Prediction", "predict", "predictable_seconds", "PAPER_START", "GROWTH"]
+__all__ = ["NoiseModel", "noise_model", "Prediction", "predict", "predictable_seconds", "late_command_seconds",
+           "PAPER_START", "GROWTH"]
 
 PAPER_START = (-math.pi / 2, 0.0, 0.0, 0.0)
 """The runs' start: crank at -pi/2 rad, pendulum hanging, at rest (rad, rad, rad/s, rad/s)."""
+
 
 
 @dataclass(frozen=True)
@@ -71,12 +74,49 @@ class Prediction:
         return self.run.series
 
 
+def late_command_seconds(run: Run, config: FitConfig, params: Params, count_rad: float | None, jitter_s: float,
+                         seed: int = 0) -> float:
+    """How long (s) the model's motion on the run's angle grid stays within GROWTH encoder counts (``count_rad``)
+    of the same motion with each change of the voltage up to ``jitter_s`` late (drawn uniformly, ``seed``);
+    inf: the whole run.
+
+    The recording gives the times the commands were sent, not when the motor
+    got them, and the lateness varies from one command to the next. Where
+    the voltage keeps changing under a swinging pendulum, or changes again
+    in a sensitive regime, a few ms of it move phi by far more than the
+    noise: seen, a sine sweep of -4 to -11 V that the true model, driven by
+    the recorded commands, fitted 5000 times worse than when driven by the
+    voltages applied (docs/design.md). A profile delayed as a whole from
+    rest only shifts the motion in time, which the angle grid does not see.
+    """
+    from model.integrate import simulate
+
+    if not jitter_s > 0:
+        return math.inf
+    prof = run.profile
+    times, where = np.unique(np.asarray(prof.t_s), return_inverse=True)   # a step's two knots move together
+    late = np.maximum.accumulate(times + np.random.default_rng(seed).uniform(0.0, jitter_s, times.size))
+    jittered = VoltageProfile(tuple(late[where]), prof.u_V, prof.before_V)
+    clean = run.series
+    end = float(clean.t_s[clean.n_reached - 1]) if clean.n_reached else run.end_s
+    twin = simulate(**dict(run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol),
+                           u=jittered))
+    if not twin.success:
+        return 0.0
+    tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
+    n = min(clean.n_reached, tw.n_reached)
+    apart = np.flatnonzero(np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) > GROWTH * (count_rad or 1e-3))
+    return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
+
+
 def predict(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, noise: NoiseModel, *,
-            seed: int = 0, source: str = "designed") -> Prediction | None:
+            seed: int = 0, source: str = "designed", command_jitter_s: float = COMMAND_JITTER_S) -> Prediction | None:
     """What the rig would record under ``profile`` for ``duration_s`` s if ``params`` were the truth.
 
     Starts at :data:`PAPER_START`. None if the simulation fails or the crank
-    turns less than two revolutions (too little to compare).
+    turns less than two revolutions (too little to compare). The prediction
+    ends at its horizon: where a start one count away, or commands up to
+    ``command_jitter_s`` s late, move it by GROWTH counts.
     """
     try:
         rec = simulate_recording(params, profile, duration_s, y0=PAPER_START, rate_hz=noise.rate_hz,
@@ -94,7 +134,8 @@ def predict(params: Params, profile: VoltageProfile, duration_s: float, config: 
     measured = on_grid(run, run.series, rec.time_s, th, ph, config)
     # beyond the horizon a parameter change the size of its standard error no longer changes the run in
     # proportion, so neither a separation nor a Fisher information computed along it would hold
-    horizon = predictable_seconds(run, config, params, run.series, noise.phi_step_rad)
+    horizon = min(predictable_seconds(run, config, params, run.series, noise.phi_step_rad),
+                  late_command_seconds(run, config, params, noise.phi_step_rad, command_jitter_s))
     if horizon < duration_s:
         try:
             cut = run.series.first_seconds(horizon)

@@ -102,7 +102,8 @@ def test_a_rival_that_differs_only_in_a_fitted_parameter_refits_it_away(runs):
     # effect A has and has no parameter for it, so C cannot
     truth = Model("truth", P, CFG)
     noise = noise_model(runs[0], CFG, P)
-    pred = predict(P, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise)
+    exact = dict(command_jitter_s=0.0)   # what the models tell apart, not what a rig's late commands leave of it
+    pred = predict(P, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise, **exact)
     assert pred is not None and pred.clean.length_rad > 20
     # a rival left free to refit (no cost from old runs: a zero Jacobian there) absorbs what it can reach
     near = old_information(runs, Model("K_M off", P.replace(K_M=1.02 * P.K_M), CFG))
@@ -112,16 +113,53 @@ def test_a_rival_that_differs_only_in_a_fitted_parameter_refits_it_away(runs):
     assert same.raw < 1e-4 * moved.raw and abs(same.z) < 3  # itself: apart by the integrators' tolerances; z: noise
     assert moved.leftover < 0.05 * moved.raw and math.isfinite(moved.z)
     lacking = P.with_effect("guide-tilt", alpha=0.02)
-    pred_tilt = predict(lacking, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise)
+    pred_tilt = predict(lacking, slew_limited([0.0], [-9.0], 4.0), 8.0, CFG, noise, **exact)
     far = separation(pred_tilt, "tilted", old_information(runs, truth), CFG)
     assert far.leftover > 0.3 * far.raw and far.z > 10
     # the criterion: the diagnosis's held-out test on a predicted run of some revolutions (3.4 in 8 s here:
     # too few for it; at -9 V the motion turns chaotic: -10.8 V) tells the tilt from its absence, and the truth from itself not
     assert math.isnan(same.z_paired) and pred.clean.length_rad < 8 * math.pi
-    longer = dict(profile=slew_limited([0.0], [-10.8], 4.0), duration_s=20.0, config=CFG, noise=noise)
+    longer = dict(profile=slew_limited([0.0], [-10.8], 4.0), duration_s=20.0, config=CFG, noise=noise, **exact)
     same = separation(predict(P, **longer), "truth", old_information(runs, truth), CFG)
     far = separation(predict(lacking, **longer), "tilted", old_information(runs, truth), CFG)
     assert far.z_paired > 3.09 and abs(same.z_paired) < 3.09, (far.z_paired, same.z_paired)
+
+
+def test_a_run_that_late_commands_would_move_ends_at_its_horizon(runs):
+    # the recording gives when each command was sent, not when it acted: a sine sweep under a swinging
+    # pendulum moves by far more than two counts with commands up to 5 ms late (seen on the simulated rig:
+    # the true model fitted such a run 5000 x worse than the noise), a step from rest does not (late as a
+    # whole, the motion is only shifted in time, which the angle grid does not see)
+    from pipeline.design.families import family_by_name
+    from pipeline.design.prediction import late_command_seconds
+
+    noise = noise_model(runs[0], CFG, P)
+    lim = Limits(-12.0, 12.0, 20.0, 20.0)
+    sine = family_by_name("sine").build(np.array([0.5, 0.8, 0.55]), lim)   # -7.5 V +- 80 % of the room, 0.26 Hz
+    step = slew_limited([0.0], [-6.5], 20.0)
+    for prof, finite in ((sine, True), (step, False)):
+        exact = predict(P, prof, 20.0, CFG, noise, command_jitter_s=0.0)
+        late = predict(P, prof, 20.0, CFG, noise, command_jitter_s=0.005)
+        assert exact is not None and late is not None
+        assert math.isinf(exact.horizon_s)
+        assert math.isfinite(late.horizon_s) == finite, (prof, late.horizon_s)
+        h = late_command_seconds(exact.run, CFG, P, noise.phi_step_rad, 0.005)
+        assert math.isfinite(h) == finite and (not finite or 0 < h < 20.0)
+        if finite:   # the prediction ends there
+            assert late.clean.t_s[len(late.clean) - 1] <= h + 0.1
+        assert math.isinf(late_command_seconds(exact.run, CFG, P, noise.phi_step_rad, 0.0))
+
+
+def test_a_proposed_run_is_recorded_only_as_long_as_every_prediction_holds():
+    from types import SimpleNamespace as NS
+
+    from pipeline.design.design import predictable_duration
+
+    assert predictable_duration({"a": NS(horizon_s=math.inf)}, 30.0) == (30.0, ())
+    assert predictable_duration({}, 30.0) == (30.0, ())
+    cut, notes = predictable_duration({"a": NS(horizon_s=math.inf), "b": NS(horizon_s=21.68)}, 30.0)
+    assert cut == 21.6 and len(notes) == 1 and "record 21.6 s, not 30 s" in notes[0]
+    assert predictable_duration({"a": NS(horizon_s=40.0)}, 30.0) == (30.0, ())
 
 
 def test_a_run_the_diagnosis_cannot_test_scores_as_failed():
@@ -149,7 +187,7 @@ def test_the_predicted_standard_error_is_the_one_the_recorded_run_gives(runs):
     info = old_information(runs, model)
     noise = noise_model(runs[0], CFG, P)
     profile = slew_limited([0.0, 4.0, 4.0], [-11.0, -11.0, -5.0], 4.0)
-    pred = predict(P, profile, 8.0, CFG, noise, seed=11)
+    pred = predict(P, profile, 8.0, CFG, noise, seed=11, command_jitter_s=0.0)  # recorded below with exact commands
     targets = ["I_b", "K_M", "r"]
     predicted = precision(pred, info, targets)
     rec = simulate_recording(P, profile, 8.0, y0=(-math.pi / 2, 0.0, 0.0, 0.0), hide_model=True)
