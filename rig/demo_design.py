@@ -1,11 +1,12 @@
 """``rig demo --design``: the loop of experiment design closed on the simulated rig.
 
 Part 1, telling two explanations apart: an effect hidden at a magnitude where
-the paper's three runs leave it tied with a near miss (docs/effects.md), three
-runs through the simulated rig's serial devices, the diagnosis (restricted to
-the pair, to keep the demo to minutes) says which, or that it cannot tell;
-``rig design`` proposes a fourth run, the simulated rig records it, and the
-diagnosis on four runs names the cause.
+three runs at one voltage (a lab that repeated its step) leave it open against
+its near miss (docs/effects.md); the three runs through the simulated rig's
+serial devices, the diagnosis (restricted to the pair, to keep the demo to
+minutes) says which, or that it cannot tell; ``rig design`` proposes a fourth
+run, the simulated rig records it, and the diagnosis on four runs names the
+cause.
 
 Part 2, pinning a parameter: the run after which I_b (the rod's inertia, which
 the paper's runs leave undetermined) has the smallest standard error, its
@@ -26,11 +27,16 @@ from model.errors import RigError
 from model.files import refuse_existing, write_text
 from model.params import paper_params
 from model.voltage import VoltageProfile
-from rig.demo import U0_V, _img, _table, shipped_rig_config
+from rig.demo import _img, _table, shipped_rig_config
 
 MAX_DESIGNED_S = 60.0  # the longest designed run the demo records, s (rig design's default budget)
-# (hidden effect, its values, the near miss it is set against): a tie on 20 s runs (benchmarks/bench_design.py)
-DESIGN_CASE = ("pivot-stribeck", dict(M_st=3e-3, v_st=1.0), "motor-inductance")
+# (hidden effect, its values, the near miss it is set against) and the three first runs: a Stribeck peak of about a
+# quarter of the paper's pivot friction M_B, which three 12 s steps to -8 V through the serial rig left open (fit
+# gain z 1.4-2.2 against 3.3) and a designed fourth run settled in every trial of 2026-12-24 (docs/design.md). With
+# the paper's three voltages the demo's three runs named a peak of 3e-3 N m at once and left nothing to design for:
+# repeats of one regime are where the next run matters
+DESIGN_CASE = ("pivot-stribeck", dict(M_st=6e-4, v_st=1.0), "motor-inductance")
+FIRST_U0_V = (-8.0, -8.0, -8.0)
 
 
 @dataclass
@@ -39,6 +45,7 @@ class DesignDemoResult:
 
     hidden: str
     rival: str
+    first_u0_V: tuple       # the three first runs' step voltages, V
     cause_before: str | None
     ambiguous_before: list
     cause_after: str | None
@@ -61,8 +68,12 @@ class DesignDemoResult:
 
 
 def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget: int = 8, force: bool = False,
-                    say: Callable[[str], None] = print) -> DesignDemoResult:
-    """Run both parts into directory ``out`` (see the module docstring)."""
+                    case=DESIGN_CASE, first_u0_V=FIRST_U0_V, say: Callable[[str], None] = print) -> DesignDemoResult:
+    """Run both parts into directory ``out`` (see the module docstring).
+
+    ``case``: (hidden effect, its values in the catalogue's SI units, its near
+    miss); ``first_u0_V``: the step voltages of the three first runs, V.
+    """
     from pipeline.data.figures import save_figure
     from pipeline.data.runs import load_runs
     from pipeline.design import (Limits, Model, competitors_from_report, design_long_enough, design_precision,
@@ -79,7 +90,7 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     page = out / "index.html"
     refuse_existing(page, force, "the page of an earlier demo ")
     out.mkdir(parents=True, exist_ok=True)
-    effect, values, rival = DESIGN_CASE
+    effect, values, rival = case
     truth = paper_params().with_effect(effect, **values)
     cfg = load_rig_config(shipped_rig_config())
     config = paper_fit_config()
@@ -94,9 +105,9 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
         return path
 
     say(f"1/5 a simulated rig with {effect} hidden at {values}; three runs through its serial devices "
-        f"({duration_s:g} s each at {speed:g} x real time)")
+        f"(steps to {', '.join(f'{u:g}' for u in first_u0_V)} V, {duration_s:g} s each at {speed:g} x real time)")
     t = time.perf_counter()
-    paths = [record(VoltageProfile.step(u), out / f"run{u:+.1f}V.h5") for u in U0_V]
+    paths = [record(VoltageProfile.step(u), out / f"run{k + 1}{u:+.1f}V.h5") for k, u in enumerate(first_u0_V)]
     clock["three runs"] = time.perf_counter() - t
 
     say(f"2/5 diagnosis on three runs (candidates: {effect}, {rival})")
@@ -136,7 +147,7 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     pin = design_precision(runs, model, ["I_b"], config, limits, budget=budget, progress=lambda s: say(f"    {s}"))
     save_figure(plot_design(pin), out / "design-I_b.png", force=True)
     write_text(out / "next-I_b.toml", profile_toml(pin, "rig demo --design, part 2"), force=True)
-    pinned = record(pin.profile, out / "run-I_b.h5")
+    pinned = record(pin.profile, out / "run-I_b.h5", pin.duration_s)
     # as a user would: the model refitted to the four runs, and the standard error of that fit
     refit = fit_model(load_runs(paths + [pinned], config), config, model.params, iterations=15)
     k = list(refit.names).index("I_b")
@@ -144,7 +155,7 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     i_b = dict(before=pin.precision.values[0], after=float(refit.values[k]), true=truth.I_b)
     clock["run for I_b"] = time.perf_counter() - t
 
-    result = DesignDemoResult(effect, rival, first.cause, list(first.ambiguous), second.cause,
+    result = DesignDemoResult(effect, rival, tuple(first_u0_V), first.cause, list(first.ambiguous), second.cause,
                               list(second.ambiguous), design.score, design.reference_score, se, i_b, page, clock)
     say(f"    I_b standard error: {se['before']:.3g} now, {se['predicted']:.3g} predicted, {se['recorded']:.3g} "
         f"with the run recorded and the model refitted (kg m^2; I_b = {i_b['before']:.4g} before, "
@@ -174,7 +185,7 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         f"one through its serial devices: {duration_s:g} s runs at {speed:g} x real time. The diagnosis here "
         f"weighs two candidates only, {html.escape(r.hidden)} and its near miss {html.escape(r.rival)} "
         "(docs/effects.md), to keep the demo to minutes.</p>",
-        "<h2>1. Three runs: the paper's steps</h2>",
+        f"<h2>1. Three runs: steps to {html.escape(', '.join(f'{u:g}' for u in r.first_u0_V))} V</h2>",
         f"<p>On three runs the diagnosis {html.escape(_verdict(r.cause_before, r.ambiguous_before))}.</p>",
         _img("diagnosis-3/candidates.png", "candidates on three runs"),
         "<h2>2. The fourth run, designed</h2>",

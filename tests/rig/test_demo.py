@@ -103,6 +103,9 @@ def test_rig_demo_design_closes_the_loop(design_demo):
     lo, hi = min(prof.u_V[1:]), max(prof.u_V[1:])
     assert lo - 1e-3 <= driven.min() <= lo + 0.3 and hi - 0.3 <= driven.max() <= hi + 1e-3, (lo, hi)
     assert designed.time_s[-1] > 0.9 * float(prof.t_s[-1])   # recorded for as long as designed
+    # the loop's premise: three runs at one voltage leave the case open, and the designed run settles it
+    three = json.loads((out / "diagnosis-3" / "report.json").read_text())
+    assert three["cause"] is None, output
     four = json.loads((out / "diagnosis-4" / "report.json").read_text())
     assert four["cause"] == "pivot-stribeck", output
     assert "right" in output
@@ -110,11 +113,11 @@ def test_rig_demo_design_closes_the_loop(design_demo):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
-    "known (issue 12): the refit over four runs gave 0.87, 1.34, 13, 240 (2026-12-22), 0.59 and 6.4 (2026-12-24) "
-    "times the predicted standard error of I_b. Not the bound (the SE is the same at 1e-9 and 2.37e-6 kg m^2): the "
-    "true model fits the high-voltage runs 30-50 x worse than the others (the host's 1.4 ms command lead, "
-    "amplified at -10.8 and -12 V), the refit takes it into I_b and the new run's misfit into its SE "
-    "(docs/design.md)"))
+    "known (issue 12): the refit gave 0.87, 1.34, 13, 240 (2026-12-22), 0.59 and 6.4 (2026-12-24, the paper's "
+    "three steps) times the predicted standard error of I_b, and 8.3, 0.38 and 9.9 with three steps to -8 V "
+    "(2026-12-24, later). Not the bound, and with the -8 V runs not the command lead either (the true model fits "
+    "every run at the noise): I_b's column is the fit's smallest singular direction, where a linearised prediction "
+    "from one proposed run is not the curvature a refit finds (docs/design.md)"))
 def test_rig_demo_design_predicts_the_standard_error_of_I_b(design_demo):
     out, output = design_demo
     # the I_b run: the standard error a refit over the four runs gives is the one predicted, within 2x
