@@ -22,7 +22,7 @@ from pipeline.data.signals import AngleSeries
 from pipeline.data.simulation import simulate_recording
 from pipeline.design.families import COMMAND_JITTER_S
 from pipeline.diagnosis.noise import remeasure
-from pipeline.diagnosis.validation import GROWTH, predictable_seconds
+from pipeline.diagnosis.validation import GROWTH, predictable_seconds, twin_apart
 from pipeline.fit.config import FitConfig
 
 __all__ = ["NoiseModel", "noise_model", "Prediction", "predict", "predictable_seconds", "late_command_seconds",
@@ -89,24 +89,13 @@ def late_command_seconds(run: Run, config: FitConfig, params: Params, count_rad:
     voltages applied (docs/design.md). A profile delayed as a whole from
     rest only shifts the motion in time, which the angle grid does not see.
     """
-    from model.integrate import simulate
-
     if not jitter_s > 0:
         return math.inf
     prof = run.profile
     times, where = np.unique(np.asarray(prof.t_s), return_inverse=True)   # a step's two knots move together
     late = np.maximum.accumulate(times + np.random.default_rng(seed).uniform(0.0, jitter_s, times.size))
     jittered = VoltageProfile(tuple(late[where]), prof.u_V, prof.before_V)
-    clean = run.series
-    end = float(clean.t_s[clean.n_reached - 1]) if clean.n_reached else run.end_s
-    twin = simulate(**dict(run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol),
-                           u=jittered))
-    if not twin.success:
-        return 0.0
-    tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
-    n = min(clean.n_reached, tw.n_reached)
-    apart = np.flatnonzero(np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) > GROWTH * (count_rad or 1e-3))
-    return math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
+    return twin_apart(run, config, params, run.series, count_rad or 1e-3, u=jittered)[0]
 
 
 def predict(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, noise: NoiseModel, *,

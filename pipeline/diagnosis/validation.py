@@ -28,7 +28,7 @@ from pipeline.fit.least_squares import integrated_autocorrelation
 from pipeline.fit.objective import point_residuals
 
 __all__ = ["HeldOut", "predict", "revolution_sums", "paired_z", "log_loss_z", "run_gains", "held_out_objective",
-           "LeaveOneOut", "leave_one_out", "cut_where_parted", "MIN_REVOLUTIONS",
+           "LeaveOneOut", "leave_one_out", "cut_where_parted", "twin_apart", "MIN_REVOLUTIONS",
            "predictable_seconds", "GROWTH", "predictable_ends"]
 
 TWO_PI = 2.0 * math.pi
@@ -206,19 +206,27 @@ def twin_drift(run: Run, config: FitConfig, params: Params, clean: AngleSeries, 
     """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
     (``count_rad``) away in phi stay within GROWTH counts of each other (inf: the whole run), and how far apart
     they get over the run, in counts."""
-    from model.integrate import simulate
-
     count = count_rad or 1e-3
     y0 = list(run.y0(params))
     y0[1] += count
+    return twin_apart(run, config, params, clean, count, y0=tuple(y0))
+
+
+def twin_apart(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float, **change
+               ) -> tuple[float, float]:
+    """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin simulated with ``change``
+    to its job (``y0``, ``u``: see ``Run.job``) stay within GROWTH counts (``count_rad``) of each other on the grid
+    (inf: the whole run), and how far apart they get, in counts."""
+    from model.integrate import simulate
+
     # where the simulation reached the grid (a slower model reaches fewer crank angles: NaN times beyond)
     end = float(clean.t_s[clean.n_reached - 1]) if clean.n_reached else run.end_s
-    twin = simulate(**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol, y0=tuple(y0)))
+    twin = simulate(**{**run.job(params, (run.t0_s, end + 0.05), rtol=config.rtol, atol=config.atol), **change})
     if not twin.success:
         return 0.0, math.inf
     tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
     n = min(clean.n_reached, tw.n_reached)
-    sep = np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) / count
+    sep = np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) / count_rad
     apart = np.flatnonzero(sep > GROWTH)
     horizon = math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
     return horizon, float(np.max(sep)) if n else 0.0
