@@ -144,15 +144,21 @@ def design_discrimination(runs: Sequence[Run], models: Sequence[Model], config: 
 
 def predictable_duration(predictions: dict, duration_s: float) -> tuple[float, tuple[str, ...]]:
     """How long to record the proposed run (s), and a note if that is shorter than ``duration_s``: as long as
-    every model's prediction holds (its horizon, to 0.1 s below), since what follows is motion no model can follow
-    point by point, which a fit over the recorded run would take in all the same (seen: a designed ramp that
-    the true model, driven by the recorded commands, fitted over 100 times worse than the noise past its horizon)."""
-    horizon = min((p.horizon_s for p in predictions.values()), default=math.inf)
-    if not horizon < duration_s:
+    commands a few ms late leave every model's prediction unchanged (``Prediction.late_s``, to 0.1 s below).
+
+    Past that the recording is motion that no model driven by the recorded commands can follow, and a fit over the
+    run takes it in all the same (seen: a designed ramp recorded 5.4 s past it, which the true model fitted over
+    100 times worse than the noise, and air drag named 67 % too large). Motion that is only sensitive to its
+    start is recorded on: the diagnosis cuts a run where it turns chaotic (``validation.cut_where_parted``), and
+    where it only drifts the fit still follows it.
+    """
+    late = min((p.late_s for p in predictions.values()), default=math.inf)
+    if not late < duration_s:
         return duration_s, ()
-    cut = max(math.floor(10.0 * horizon) / 10.0, 0.1)
-    return cut, (f"record {cut:g} s, not {duration_s:g} s: past that a start one encoder count away, or commands "
-                 "a few ms late, would move the motion by more than two counts, and no model could follow it",)
+    cut = max(math.floor(10.0 * late) / 10.0, 0.1)
+    return cut, (f"record {cut:g} s, not {duration_s:g} s: past that, commands a few ms late would move the "
+                 "motion by more than two encoder counts, and no model driven by the recorded commands could "
+                 "follow it",)
 
 
 def _precision_score(p: Precision | None) -> float:

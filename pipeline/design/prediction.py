@@ -68,6 +68,7 @@ class Prediction:
     measured: AngleSeries    # the same motion read through the noise model, on run.series's grid
     noisy_run: Run           # the noisy reading prepared as a recording: what the rig would give
     horizon_s: float         # how long the motion stays predictable (inf: all of it); the series end there
+    late_s: float = math.inf  # how long commands a few ms late leave it unchanged (inf: all of it), s
 
     @property
     def clean(self) -> AngleSeries:
@@ -123,8 +124,8 @@ def predict(params: Params, profile: VoltageProfile, duration_s: float, config: 
     measured = on_grid(run, run.series, rec.time_s, th, ph, config)
     # beyond the horizon a parameter change the size of its standard error no longer changes the run in
     # proportion, so neither a separation nor a Fisher information computed along it would hold
-    horizon = min(predictable_seconds(run, config, params, run.series, noise.phi_step_rad),
-                  late_command_seconds(run, config, params, noise.phi_step_rad, command_jitter_s))
+    late = late_command_seconds(run, config, params, noise.phi_step_rad, command_jitter_s)
+    horizon = min(predictable_seconds(run, config, params, run.series, noise.phi_step_rad), late)
     if horizon < duration_s:
         try:
             cut = run.series.first_seconds(horizon)
@@ -135,4 +136,4 @@ def predict(params: Params, profile: VoltageProfile, duration_s: float, config: 
             return None
         if cut.length_rad < 4 * math.pi:
             return None
-    return Prediction(run, measured, noisy, horizon)
+    return Prediction(run, measured, noisy, horizon, late)

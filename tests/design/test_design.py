@@ -145,6 +145,7 @@ def test_a_run_that_late_commands_would_move_ends_at_its_horizon(runs):
         assert math.isfinite(late.horizon_s) == finite, (prof, late.horizon_s)
         h = late_command_seconds(exact.run, CFG, P, noise.phi_step_rad, 0.005)
         assert math.isfinite(h) == finite and (not finite or 0 < h < 20.0)
+        assert late.late_s == h
         if finite:   # the prediction ends there
             assert late.clean.t_s[len(late.clean) - 1] <= h + 0.1
         assert math.isinf(late_command_seconds(exact.run, CFG, P, noise.phi_step_rad, 0.0))
@@ -155,11 +156,12 @@ def test_a_proposed_run_is_recorded_only_as_long_as_every_prediction_holds():
 
     from pipeline.design.design import predictable_duration
 
-    assert predictable_duration({"a": NS(horizon_s=math.inf)}, 30.0) == (30.0, ())
+    assert predictable_duration({"a": NS(horizon_s=5.0, late_s=math.inf)}, 30.0) == (30.0, ())  # only sensitive
     assert predictable_duration({}, 30.0) == (30.0, ())
-    cut, notes = predictable_duration({"a": NS(horizon_s=math.inf), "b": NS(horizon_s=21.68)}, 30.0)
+    cut, notes = predictable_duration({"a": NS(horizon_s=3.0, late_s=math.inf), "b": NS(horizon_s=21.68,
+                                                                                      late_s=21.68)}, 30.0)
     assert cut == 21.6 and len(notes) == 1 and "record 21.6 s, not 30 s" in notes[0]
-    assert predictable_duration({"a": NS(horizon_s=40.0)}, 30.0) == (30.0, ())
+    assert predictable_duration({"a": NS(horizon_s=40.0, late_s=40.0)}, 30.0) == (30.0, ())
 
 
 def test_a_run_the_diagnosis_cannot_test_scores_as_failed():
