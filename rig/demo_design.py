@@ -32,7 +32,7 @@ from rig.demo import _img, _table, shipped_rig_config
 MAX_DESIGNED_S = 60.0  # the longest designed run the demo records, s (rig design's default budget)
 # (hidden effect, its values, the near miss it is set against) and the three first runs: a Stribeck peak of about a
 # quarter of the paper's pivot friction M_B, which three 12 s steps to -8 V through the serial rig left open (fit
-# gain z 1.4-2.2 against 3.3) and a designed fourth run settled in every trial of 2026-12-24 (docs/design.md). With
+# gain z 1.3-1.4 against 3.3) and a designed fourth run settled in every trial of 2026-12-24 (docs/design.md). With
 # the paper's three voltages the demo's three runs named a peak of 3e-3 N m at once and left nothing to design for:
 # repeats of one regime are where the next run matters
 DESIGN_CASE = ("pivot-stribeck", dict(M_st=6e-4, v_st=1.0), "motor-inductance")
