@@ -48,6 +48,7 @@ class DesignDemoResult:
     first_u0_V: tuple       # the three first runs' step voltages, V
     cause_before: str | None
     ambiguous_before: list
+    scores_before: str      # each candidate's fit gain z and held-out z on three runs, against z_crit
     cause_after: str | None
     ambiguous_after: list
     held_out_z: float     # the design's criterion on the proposed run (smallest over the pair)
@@ -155,7 +156,9 @@ def run_design_demo(out, *, duration_s: float = 20.0, speed: float = 2.0, budget
     i_b = dict(before=pin.precision.values[0], after=float(refit.values[k]), true=truth.I_b)
     clock["run for I_b"] = time.perf_counter() - t
 
-    result = DesignDemoResult(effect, rival, tuple(first_u0_V), first.cause, list(first.ambiguous), second.cause,
+    scores = "; ".join(f"{c.effect} fit gain z {c.fit_z:.1f}, held-out z {c.z:.1f}" for c in first.candidates)
+    result = DesignDemoResult(effect, rival, tuple(first_u0_V), first.cause, list(first.ambiguous),
+                              f"{scores} (a name needs both above {first.z_critical:.2f})", second.cause,
                               list(second.ambiguous), design.score, design.reference_score, se, i_b, page, clock)
     say(f"    I_b standard error: {se['before']:.3g} now, {se['predicted']:.3g} predicted, {se['recorded']:.3g} "
         f"with the run recorded and the model refitted (kg m^2; I_b = {i_b['before']:.4g} before, "
@@ -186,7 +189,8 @@ def _page(r: DesignDemoResult, values, design, pin, duration_s, speed) -> str:
         f"weighs two candidates only, {html.escape(r.hidden)} and its near miss {html.escape(r.rival)} "
         "(docs/effects.md), to keep the demo to minutes.</p>",
         f"<h2>1. Three runs: steps to {html.escape(', '.join(f'{u:g}' for u in r.first_u0_V))} V</h2>",
-        f"<p>On three runs the diagnosis {html.escape(_verdict(r.cause_before, r.ambiguous_before))}.</p>",
+        f"<p>On three runs the diagnosis {html.escape(_verdict(r.cause_before, r.ambiguous_before))}: "
+        f"{html.escape(r.scores_before)}.</p>",
         _img("diagnosis-3/candidates.png", "candidates on three runs"),
         "<h2>2. The fourth run, designed</h2>",
         f"<p><code>rig design</code> proposes <b>{html.escape(design.description)}</b>: after each rival refits "
