@@ -164,6 +164,16 @@ def test_a_proposed_run_is_recorded_only_as_long_as_every_prediction_holds():
     assert predictable_duration({"a": NS(horizon_s=40.0, late_s=40.0)}, 30.0) == (30.0, ())
 
 
+def test_a_target_the_runs_do_not_determine_gets_a_note():
+    from pipeline.design.criteria import Precision
+    from pipeline.design.design import barely_determined
+
+    p = Precision(("I_b", "K_M"), (2.4e-6, 0.03), (1.1e-5, 3e-4), (1.1e-6, 2e-4))
+    notes = barely_determined(p)
+    assert len(notes) == 1 and notes[0].startswith("I_b is not determined") and "458%" in notes[0]
+    assert barely_determined(None) == []
+
+
 def test_a_run_the_diagnosis_cannot_test_scores_as_failed():
     # under four crank revolutions the held-out test has nothing to say, whatever the leftover
     from pipeline.design.criteria import paired_excess_z
