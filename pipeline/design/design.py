@@ -209,7 +209,7 @@ def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], 
     found = search(lambda prof: _precision_score(evaluate(prof)[0]), _families(families), limits, budget, say)
     best, pred = evaluate(found.profile)
     duration, short = predictable_duration({model.name: pred} if pred else {}, limits.duration_s)
-    notes = tuple(at_bound(model, targets)) + tuple(barely_determined(best)) + short
+    notes = tuple(at_bound(model, targets)) + tuple(barely_determined(best, model.config.rse_limit)) + short
     for note in notes:
         say(f"note: {note}")
     return Design("determine", found.family.name, found.family.describe(np.array(found.z), limits), found.profile,
@@ -241,16 +241,17 @@ def at_bound(model: Model, names: Sequence[str], step: float = 0.1) -> list[str]
     return out
 
 
-def barely_determined(p: Precision | None) -> list[str]:
-    """A note for each target whose standard error now exceeds its value: the prediction for it is a linearisation
-    along the fit's least determined direction. For I_b on the simulated rig (2026-12-24, 12 runs of the design demo) the
-    standard error a refit over the runs and the recorded one then reported was 0.38 to 9.9 times the predicted."""
+def barely_determined(p: Precision | None, rse_limit: float) -> list[str]:
+    """A note for each target the runs so far do not determine (1.96 relative standard errors above ``rse_limit``,
+    as :func:`undetermined`): its prediction is a linearisation along the fit's least determined direction. For
+    I_b on the simulated rig (2026-12-24, 12 runs of the design demo) the standard error a refit over the runs and
+    the recorded one then reported was 0.38 to 9.9 times the predicted."""
     if p is None:
         return []
     return [f"{n} is not determined by the runs so far (standard error {abs(b / v):.0%} of its value): its predicted "
-            "standard error is a linearisation along the fit's least determined direction, which refits of the "
+            "standard error is a linearisation along the fit's least determined direction, which refits on the "
             "simulated rig have found 0.4 to 10 times off (docs/design.md)"
-            for n, v, b in zip(p.names, p.values, p.se_before) if v and abs(b / v) > 1.0]
+            for n, v, b in zip(p.names, p.values, p.se_before) if not v or 1.96 * abs(b / v) > rse_limit]
 
 
 def undetermined(runs: Sequence[Run], model: Model) -> list[str]:

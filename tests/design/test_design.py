@@ -169,9 +169,9 @@ def test_a_target_the_runs_do_not_determine_gets_a_note():
     from pipeline.design.design import barely_determined
 
     p = Precision(("I_b", "K_M"), (2.4e-6, 0.03), (1.1e-5, 3e-4), (1.1e-6, 2e-4))
-    notes = barely_determined(p)
+    notes = barely_determined(p, 0.5)                 # K_M: 1 %, determined
     assert len(notes) == 1 and notes[0].startswith("I_b is not determined") and "458%" in notes[0]
-    assert barely_determined(None) == []
+    assert len(barely_determined(p, 1e-3)) == 2 and barely_determined(None, 0.5) == []
 
 
 def test_a_run_the_diagnosis_cannot_test_scores_as_failed():
