@@ -208,13 +208,14 @@ def design_precision(runs: Sequence[Run], model: Model, targets: Sequence[str], 
     say(f"reference ({ref_words}): " + _se_words(ref))
     found = search(lambda prof: _precision_score(evaluate(prof)[0]), _families(families), limits, budget, say)
     best, pred = evaluate(found.profile)
-    duration, short = predictable_duration({model.name: pred} if pred else {}, limits.duration_s)
+    preds = {model.name: pred} if pred else {}
+    duration, short = predictable_duration(preds, limits.duration_s)
     notes = tuple(at_bound(model, targets)) + tuple(barely_determined(best, model.config.rse_limit)) + short
     for note in notes:
         say(f"note: {note}")
     return Design("determine", found.family.name, found.family.describe(np.array(found.z), limits), found.profile,
                   duration, found.score, ref_words, _precision_score(ref), precision=best,
-                  reference_precision=ref, search=found, predictions={model.name: pred} if pred else {},
+                  reference_precision=ref, search=found, predictions=preds,
                   noise=noise, seconds=time.perf_counter() - t0, notes=notes)
 
 

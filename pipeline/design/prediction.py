@@ -96,7 +96,7 @@ def late_command_seconds(run: Run, config: FitConfig, params: Params, count_rad:
     times, where = np.unique(np.asarray(prof.t_s), return_inverse=True)   # a step's two knots move together
     late = np.maximum.accumulate(times + np.random.default_rng(seed).uniform(0.0, jitter_s, times.size))
     jittered = VoltageProfile(tuple(late[where]), prof.u_V, prof.before_V)
-    return twin_apart(run, config, params, run.series, count_rad or 1e-3, u=jittered)[0]
+    return twin_apart(run, config, params, run.series, count_rad, u=jittered)[0]
 
 
 def predict(params: Params, profile: VoltageProfile, duration_s: float, config: FitConfig, noise: NoiseModel, *,

@@ -201,22 +201,25 @@ GROWTH = 2.0
 """How far a difference of one encoder count in the start may grow before the motion counts as unpredictable."""
 
 
+UNQUANTISED_COUNT_RAD = 1e-3
+"""The "count" a twin is moved by and measured in when the recording is not quantised, rad."""
+
+
 def twin_drift(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float
                ) -> tuple[float, float]:
     """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin started one encoder count
     (``count_rad``) away in phi stay within GROWTH counts of each other (inf: the whole run), and how far apart
     they get over the run, in counts."""
-    count = count_rad or 1e-3
     y0 = list(run.y0(params))
-    y0[1] += count
-    return twin_apart(run, config, params, clean, count, y0=tuple(y0))
+    y0[1] += count_rad or UNQUANTISED_COUNT_RAD
+    return twin_apart(run, config, params, clean, count_rad, y0=tuple(y0))
 
 
-def twin_apart(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float, **change
+def twin_apart(run: Run, config: FitConfig, params: Params, clean: AngleSeries, count_rad: float | None, **change
                ) -> tuple[float, float]:
     """How long (s) the model's simulation of the run (``clean``, on its grid) and a twin simulated with ``change``
-    to its job (``y0``, ``u``: see ``Run.job``) stay within GROWTH counts (``count_rad``) of each other on the grid
-    (inf: the whole run), and how far apart they get, in counts."""
+    to its job (``y0``, ``u``: see ``Run.job``) stay within GROWTH counts (``count_rad``; None or 0: UNQUANTISED_COUNT_RAD) of
+    each other on the grid (inf: the whole run), and how far apart they get, in counts."""
     from model.integrate import simulate
 
     # where the simulation reached the grid (a slower model reaches fewer crank angles: NaN times beyond)
@@ -226,7 +229,7 @@ def twin_apart(run: Run, config: FitConfig, params: Params, clean: AngleSeries, 
         return 0.0, math.inf
     tw = on_grid(run, clean, twin.t, twin.theta, twin.phi, config)
     n = min(clean.n_reached, tw.n_reached)
-    sep = np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) / count_rad
+    sep = np.abs(tw.phi_rad[:n] - clean.phi_rad[:n]) / (count_rad or UNQUANTISED_COUNT_RAD)
     apart = np.flatnonzero(sep > GROWTH)
     horizon = math.inf if apart.size == 0 else float(clean.t_s[apart[0]] - run.t0_s)
     return horizon, float(np.max(sep)) if n else 0.0

@@ -312,9 +312,8 @@ def _cluster_kernel(phi, v, n, floor0, floor1):
     sep = math.inf
     if n > 1:
         for a in range(n):
-            for b in range(n):
-                if a != b:
-                    sep = min(sep, math.hypot(_wrap(mu_phi[a] - mu_phi[b]) / scale0, (mu_v[a] - mu_v[b]) / scale1))
+            for b in range(a + 1, n):   # the distance is symmetric
+                sep = min(sep, math.hypot(_wrap(mu_phi[a] - mu_phi[b]) / scale0, (mu_v[a] - mu_v[b]) / scale1))
     num = den = 0.0
     for i in range(N):
         x0, x1 = r0[i] / scale0, r1[i] / scale1
